@@ -21,6 +21,7 @@ from squeeze_jax import (
     se3,
     sharding,
     solvers,
+    stats,
     training,
     validity,
 )
@@ -32,6 +33,7 @@ from squeeze_jax.metrics import add, pose_error
 from squeeze_jax.reward import reward
 from squeeze_jax.sampling import PAPER_RANGES, PoseRanges, sample_initial, sample_pose6
 from squeeze_jax.scene import JOINT_NAMES, Q_HOME, Scene, load_scene
+from squeeze_jax.stats import add_auc, summary
 from squeeze_jax.training import Policy, load_policy
 from squeeze_jax.validity import Validity
 
@@ -45,6 +47,7 @@ __all__ = [
     "sac",
     "sharding",
     "solvers",
+    "stats",
     "training",
     "kinematics",
     "sampling",
@@ -70,6 +73,8 @@ __all__ = [
     "reward",
     "calibrate",
     "calibrate_multi",
+    "summary",
+    "add_auc",
     "hand_eye",
     "Env",
     "EnvConfig",
