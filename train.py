@@ -81,6 +81,14 @@ def parser() -> argparse.ArgumentParser:
         action="store_true",
         help="drop n from the state (the paper's Fig. 8 ablation)",
     )
+    g.add_argument(
+        "--reward-points",
+        choices=["end_effector", "workspace", "base"],
+        default="end_effector",
+        help="points of the reward's ADD: the gripper's (paper), a grid over the robot's "
+        "workspace or the base origin, carried by the estimated calibration "
+        "(see EnvConfig.reward_points)",
+    )
     g = ap.add_argument_group("SAC-Discrete")
     g.add_argument(
         "--steps", type=int, default=20_000, help="environment steps, summed over envs (paper: 20k)"
@@ -143,6 +151,7 @@ def config_from_args(args):
         rotation_mode=args.rotation_mode,
         max_steps=args.max_steps,
         include_step=not args.no_step_index,
+        reward_points=args.reward_points,
     )
     s = sac.SACConfig(
         total_env_steps=args.steps,

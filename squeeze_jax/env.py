@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -42,11 +42,26 @@ from squeeze_jax.metrics import _add
 from squeeze_jax.reward import reward as reward_fn
 from squeeze_jax.scene import Scene, load_scene
 
-__all__ = ["EnvConfig", "EnvState", "Env", "make_env", "NUM_ACTIONS", "STOP", "continuous_rpy"]
+__all__ = [
+    "WORKSPACE_POINTS_R",
+    "EnvConfig",
+    "EnvState",
+    "Env",
+    "Move",
+    "make_env",
+    "NUM_ACTIONS",
+    "STOP",
+    "continuous_rpy",
+]
 
 NUM_ACTIONS = 13
 STOP = 12
 _PI = np.pi
+# The "workspace" reward's points (m, base frame R): a 3x3x3 grid over x in [0, 0.6],
+# y in [-0.3, 0.3], z in [0, 0.5], the volume the arm reaches in front of its base.
+WORKSPACE_POINTS_R = np.stack(
+    np.meshgrid([0.0, 0.3, 0.6], [-0.3, 0.0, 0.3], [0.0, 0.25, 0.5], indexing="ij"), -1
+).reshape(-1, 3)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +86,14 @@ class EnvConfig:
     max_reset_tries: candidates drawn at reset before giving up (flagged in the state).
     time_limit: "auto" (terminal if the step index is observed, else a truncation to
       bootstrap through), "terminal" or "truncate".
+    reward_points: which points the reward's ADD (Eq. 1-3) averages over. "end_effector"
+      (the paper): the gripper's model points. "workspace" (our extension): a 3x3x3 grid
+      spanning the robot's workspace (``WORKSPACE_POINTS_R``, fixed in the base frame),
+      carried by the estimated calibration: ADD = mean_X ||T_C_R X - T_C_R_hat X|| with
+      T_C_R_hat = T_C_E_hat inv(T_R_E) (Eq. 4). It scores the calibration where the robot
+      works, so rotation errors count with their lever arm, as they do in εt. "base": the
+      single point at the base origin, so the reward's ADD is the hand-eye translation
+      error εt of the single-pose calibration itself.
     """
 
     estimator: Any = "depth"
@@ -88,8 +111,13 @@ class EnvConfig:
     time_limit: str = "auto"
     obs_ref_rpy_R: tuple = (0.0, _PI, 0.0)
     obs_ref_rpy_C: tuple = (0.0, 0.0, _PI)
+    reward_points: str = "end_effector"
 
     def validate(self) -> None:
+        if self.reward_points not in ("end_effector", "workspace", "base"):
+            raise ValueError(
+                f"reward_points: 'end_effector', 'workspace' or 'base', got {self.reward_points!r}"
+            )
         if self.rotation_mode not in ("euler", "base"):
             raise ValueError(f"rotation_mode: 'euler' or 'base', got {self.rotation_mode!r}")
         if self.max_steps < 1:
@@ -120,10 +148,20 @@ class EnvState:
     T_R_E: jnp.ndarray  # (4, 4) forward kinematics at q
     T_C_E_hat: jnp.ndarray  # (4, 4) the estimate at q
     est_valid: jnp.ndarray  # () the estimate is valid
-    add_0: jnp.ndarray  # () ADD of the initial estimate (m)
-    add_n: jnp.ndarray  # () ADD of the current estimate (m)
+    add_0: jnp.ndarray  # () the reward's ADD of the initial estimate (m)
+    add_n: jnp.ndarray  # () the reward's ADD of the current estimate (m)
     n: jnp.ndarray  # () int32, actions taken
     reset_ok: jnp.ndarray  # () a valid initial pose was found
+
+
+class Move(NamedTuple):
+    """Where an action takes the arm, before any image is taken (``env.move``)."""
+
+    q: jnp.ndarray  # (6,) joints after the action (unchanged if refused or a stop)
+    T_R_E: jnp.ndarray  # (4, 4)
+    pose6_cmd: jnp.ndarray  # (6,)
+    feasible: jnp.ndarray  # () IK converged and the configuration is valid
+    moved: jnp.ndarray  # () feasible and not a stop
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -140,6 +178,7 @@ class Env:
     observe: Callable
     obs_dim: int
     num_actions: int = NUM_ACTIONS
+    move: Callable | None = None  # (state, action) -> Move; kinematics only, no image
 
 
 def continuous_rpy(R, ref):
@@ -203,12 +242,20 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
             parts.append((state.n / cfg.max_steps)[None])
         return jnp.concatenate(parts).astype(jnp.float32)
 
+    workspace_R = jnp.asarray(WORKSPACE_POINTS_R, dtype)
+
+    def _reward_points_E(T_R_E):
+        if cfg.reward_points == "end_effector":
+            return scene.points_E
+        X_R = workspace_R if cfg.reward_points == "workspace" else jnp.zeros((1, 3), dtype)
+        return se3._transform_points(se3._inverse(T_R_E), X_R)
+
     def _estimate(key, q, T_R_E):
         T_hat, ok = estimate(key, scene, q)
         T_true = scene.T_C_R @ T_R_E
         ok = ok & jnp.all(jnp.isfinite(T_hat))
         T_hat = jnp.where(ok, T_hat, jnp.eye(4, dtype=dtype))  # finite placeholder
-        add = jnp.where(ok, _add(scene.points_E, T_true, T_hat), jnp.inf)
+        add = jnp.where(ok, _add(_reward_points_E(T_R_E), T_true, T_hat), jnp.inf)
         return T_hat, ok, add
 
     def reset(key):
@@ -248,7 +295,7 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         T = se3._make(R, state.T_R_E[:3, 3] + d[:3])
         return jnp.concatenate([T[:3, 3], continuous_rpy(R, ref_R)]), T
 
-    def step(key, state: EnvState, action):
+    def move(state: EnvState, action) -> Move:
         action = jnp.asarray(action, jnp.int32)
         is_stop = action == STOP
         pose6, T_target = _target(state, action)
@@ -258,6 +305,12 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         q = jnp.where(moved, res.q, state.q)
         T_R_E = jnp.where(moved, kinematics._fk(scene, res.q), state.T_R_E)
         pose6 = jnp.where(moved, pose6, state.pose6_cmd)
+        return Move(q, T_R_E, pose6, feasible, moved)
+
+    def step(key, state: EnvState, action):
+        action = jnp.asarray(action, jnp.int32)
+        is_stop = action == STOP
+        q, T_R_E, pose6, feasible, moved = move(state, action)
         T_new, ok_new, add_new = _estimate(key, q, T_R_E)
         # A stop (or a refused move) keeps the pose; only a move takes a new image.
         T_hat = jnp.where(moved, T_new, state.T_C_E_hat)
@@ -291,4 +344,4 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         return new, observe(new), r, terminated | truncated, info
 
     obs_dim = 13 if cfg.include_step else 12
-    return Env(cfg, scene, estimate, step_t, step_r, reset, step, observe, obs_dim)
+    return Env(cfg, scene, estimate, step_t, step_r, reset, step, observe, obs_dim, move=move)

@@ -149,3 +149,28 @@ def test_bad_configuration_fails_at_once():
         make_env(EnvConfig(max_steps=0))
     with pytest.raises(ValueError, match="step_t"):
         make_env(EnvConfig(step_t=-0.1))
+
+
+def _rot_offset_estimator(key, scene, q):
+    """The truth rotated by 1° about the camera x axis: a pure rotation error."""
+    T, ok = _oracle_estimator(key, scene, q)
+    c, s = np.cos(np.deg2rad(1.0)), np.sin(np.deg2rad(1.0))
+    R = jnp.array([[1, 0, 0], [0, c, -s], [0, s, c]], T.dtype)
+    return T.at[:3, :3].set(R @ T[:3, :3]), ok
+
+
+def test_workspace_reward_points_score_the_calibration_over_the_workspace(scene):
+    """reward_points="workspace": ADD of the base-frame grid under T_C_R_hat (numpy)."""
+    env = make_env(EnvConfig(estimator=_rot_offset_estimator, reward_points="workspace"), scene)
+    s, _ = env.reset(jax.random.PRNGKey(2))
+    T_C_R = np.asarray(scene.T_C_R, np.float64)
+    T_hat = np.asarray(s.T_C_E_hat, np.float64) @ np.linalg.inv(np.asarray(s.T_R_E, np.float64))
+    X = np.c_[sj.env.WORKSPACE_POINTS_R, np.ones(27)]
+    ref = np.mean(np.linalg.norm((X @ T_C_R.T - X @ T_hat.T)[:, :3], axis=-1))
+    np.testing.assert_allclose(float(s.add_0), ref, rtol=1e-4)
+    # The same rotation error scored on the gripper is much smaller (no lever arm).
+    env_ee = make_env(EnvConfig(estimator=_rot_offset_estimator), scene)
+    s_ee, _ = env_ee.reset(jax.random.PRNGKey(2))
+    assert float(s_ee.add_0) < 0.5 * float(s.add_0)
+    with pytest.raises(ValueError, match="reward_points"):
+        make_env(EnvConfig(reward_points="base"))
