@@ -1,74 +1,324 @@
-"""Evaluate a trained agent on held-out initial poses (paper IV-C protocol, first part).
+"""Evaluate a trained agent with the paper's protocol (IV-C): Tables I-IV, Fig. 5, baselines.
 
-    python eval.py --model models/depth              # 100 episodes, argmax and sampled
-    python eval.py --model models/depth --episodes 200 --seed 1
+    python eval.py --model models/depth                 # 100 held-out episodes -> models/depth/eval
+    python eval.py --model models/marker --episodes 200 --out /tmp/marker-eval
+    python eval.py --model models/depth --ablation step_index    # paper Fig. 8 (trains 2 runs)
+    python eval.py --model models/depth --ablation action_scale  # paper Fig. 9 (trains 6 runs)
 
 Initial poses come from ``PRNGKey(evaluation.EVAL_SEED_OFFSET + seed)``, disjoint from the
-training and estimator-tuning keys. Prints the single-pose hand-eye error (Eq. 4) at the
-initial pose and after the agent (argmax and sampled actions), beside a random policy with
-the same stop rule. The paper-style tables, plots and baselines are not yet implemented.
+training keys and the estimator-tuning key. Every method starts from the same poses:
+
+  initial       the initial pose alone
+  agent         the trained policy, argmax actions (and ``agent_sampled``: sampled actions)
+  random        uniform over the 13 actions, stop included (the same stop rule)
+  oracle        greedy on the ground truth: moves to the neighbour of lowest true ADD (an
+                upper bound no real system has)
+  oracle_hand_eye  the same, greedy on the true hand-eye εt of the single-pose calibration
+  model_based   no training: moves to the neighbour whose predicted PnP covariance is smallest
+
+Writes to --out (default <model>/eval): report.md and report.json (Tables I-III, and Table
+IV for the marker family), add_threshold.png, error_distributions.png, trajectory.png.
+Reports are written atomically. A thin CLI over squeeze_jax.report.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import shlex
 import sys
+import time
 from pathlib import Path
 
+ABLATIONS = {
+    # Fig. 8: with and without the step index in the state.
+    "step_index": [("with n", {}), ("without n", {"include_step": False})],
+    # Fig. 9: rotation 1/2/4° at 0.2 cm; translation 0.1/0.2/0.5/1.0 cm at 2°.
+    "action_scale": [
+        (f"δr {r}°, δt 0.2 cm", {"step_t": 0.002, "step_r_deg": r}) for r in (1.0, 2.0, 4.0)
+    ]
+    + [(f"δt {t} cm, δr 2°", {"step_t": t / 100, "step_r_deg": 2.0}) for t in (0.1, 0.5, 1.0)],
+}
 
-def main(argv=None) -> int:
+
+def _parser():
+    from squeeze_jax.estimators import FAMILIES
+
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--model", type=Path, required=True, help="run directory, e.g. models/depth")
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    ap.add_argument("--episodes", type=int, default=100, help="held-out episodes (default 100)")
+    ap.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    ap.add_argument("--out", type=Path, help="report directory (default: <model>/eval)")
+    ap.add_argument(
+        "--validation",
+        action="store_true",
+        help="use the validation keys (for choosing training settings), not the held-out ones",
+    )
+    ap.add_argument(
+        "--estimator",
+        choices=sorted(FAMILIES),
+        help="estimator family; must be the model's (a check, not an override)",
+    )
+    ap.add_argument("--estimator-seed", type=int, help="estimator instance (default: the model's)")
+    ap.add_argument(
+        "--estimator-param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a physics parameter of the estimator (repeatable)",
+    )
+    ap.add_argument(
+        "--methods",
+        default="agent,agent_sampled,random,oracle,oracle_hand_eye,model_based",
+        help="comma-separated methods besides the initial pose",
+    )
+    ap.add_argument("--multi-pose", type=int, default=10, help="poses per calibration in Table III")
+    ap.add_argument(
+        "--viewpoints", type=int, default=20, help="marker viewpoints per calibration (Table IV)"
+    )
+    ap.add_argument(
+        "--table4-calibrations",
+        type=int,
+        default=20,
+        help="calibrations in Table IV (marker family; episodes = viewpoints x this)",
+    )
+    ap.add_argument("--ablation", choices=sorted(ABLATIONS), help="train and compare variants")
+    ap.add_argument("--ablation-steps", type=int, default=20_000, help="env steps per ablation run")
+    return ap
+
+
+def _parse_params(ap, items):
+    out = {}
+    for it in items:
+        if "=" not in it:
+            ap.error(f"--estimator-param: expected KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            out[k] = float(v)
+        except ValueError:
+            ap.error(f"--estimator-param: {k} needs a number, got {v!r}")
+    return out
+
+
+def main(argv=None) -> int:
+    ap = _parser()
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
+    if args.multi_pose < 1 or args.viewpoints < 3 or args.table4_calibrations < 0:
+        ap.error("--multi-pose >= 1, --viewpoints >= 3 and --table4-calibrations >= 0")
+    params = _parse_params(ap, args.estimator_param)
+    from squeeze_jax import report as R
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in R.METHODS or m == "initial"]
+    if bad:
+        ap.error(f"--methods: unknown {bad}; choose from {list(R.METHODS[1:])}")
+
+    import dataclasses
 
     import jax
-    import jax.numpy as jnp
-    import numpy as np
 
     import squeeze_jax as sj
     from squeeze_jax import evaluation as E
+    from squeeze_jax.training import atomic_write_text
 
     try:
         policy = sj.load_policy(args.model)
     except (FileNotFoundError, ValueError) as e:
         print(f"eval.py: error: {e}", file=sys.stderr)
         return 2
-    env = sj.make_env(policy.config.env)
-    key = jax.random.PRNGKey(E.EVAL_SEED_OFFSET + args.seed)
-    policies = {
-        "agent (argmax)": lambda o, k: policy.act(o, k, True),
-        "agent (sampled)": lambda o, k: policy.act(o, k, False),
-        "random": lambda o, k: jax.random.randint(k, (), 0, env.num_actions),
+    env_cfg = policy.config.env
+    if args.estimator is not None and args.estimator != env_cfg.estimator:
+        print(
+            f"eval.py: error: {args.model} was trained with the {env_cfg.estimator!r} "
+            f"estimator; it cannot be evaluated with {args.estimator!r} (its observations "
+            "and step sizes belong to another family). Train one with "
+            f"`python train.py --estimator {args.estimator}`.",
+            file=sys.stderr,
+        )
+        return 2
+    if args.estimator_seed is not None or params:
+        merged = dict(env_cfg.estimator_params)
+        merged.update(params)
+        seed = env_cfg.estimator_seed if args.estimator_seed is None else args.estimator_seed
+        env_cfg = dataclasses.replace(
+            env_cfg, estimator_seed=seed, estimator_params=tuple(sorted(merged.items()))
+        )
+    try:
+        env = sj.make_env(env_cfg)
+    except (ValueError, TypeError) as e:
+        print(f"eval.py: error: {e}", file=sys.stderr)
+        return 2
+    out = args.out or (args.model / "eval")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / ".write-test").write_text("")
+        (out / ".write-test").unlink()
+    except OSError as e:
+        print(f"eval.py: error: cannot write to {out}: {e}", file=sys.stderr)
+        return 2
+
+    if args.ablation:
+        return _ablation(args, policy, out)
+
+    t0 = time.time()
+    offset = E.VALIDATION_SEED_OFFSET if args.validation else E.EVAL_SEED_OFFSET
+    eval_key = offset + args.seed
+    key = jax.random.PRNGKey(eval_key)
+    builders = {
+        "agent": (lambda o, k: policy.act(o, k, True), False),
+        "agent_sampled": (lambda o, k: policy.act(o, k, False), False),
+        "random": (E.random_policy(env), False),
+        "oracle": (E.make_oracle(env), True),
+        "oracle_hand_eye": (E.make_oracle(env, "hand_eye"), True),
+        "model_based": (E.make_model_based(env), True),
     }
     print(
-        f"{args.model}: estimator {policy.estimator}, {args.episodes} held-out episodes, "
-        f"evaluation key {E.EVAL_SEED_OFFSET + args.seed}"
+        f"{args.model}: estimator {env_cfg.estimator} (seed {env_cfg.estimator_seed}), "
+        f"{args.episodes} {'validation' if args.validation else 'held-out'} episodes, "
+        f"key {eval_key}",
+        flush=True,
     )
-    print("| policy | hand-eye εt mean cm | εt median cm | εr mean ° | stopped | mean length |")
-    print("|---|---|---|---|---|---|")
-    first = True
-    for name, act in policies.items():
-        r = jax.jit(lambda k, act=act: E.rollout(env, act, k, args.episodes))(key)
-        if first:
-            et, er = E.hand_eye_errors(env, r.initial)
-            print(
-                f"| initial pose | {float(et.mean()) * 100:.3f} | "
-                f"{float(jnp.median(et)) * 100:.3f} | {float(np.degrees(er.mean())):.3f} | | |"
-            )
-            first = False
-        et, er = E.hand_eye_errors(env, r.final)
-        print(
-            f"| {name} | {float(et.mean()) * 100:.3f} | {float(jnp.median(et)) * 100:.3f} | "
-            f"{float(np.degrees(er.mean())):.3f} | {float(r.stopped.mean()):.2f} | "
-            f"{float(r.length.mean()):.1f} |"
-        )
+    rollouts = {}
+    for m in methods:
+        t = time.time()
+        rollouts.update(R.evaluate(env, {m: builders[m]}, key, args.episodes))
+        print(f"  {m:14s} {time.time() - t:6.1f} s", flush=True)
+    meta = {
+        "model": str(args.model),
+        "estimator": env_cfg.estimator,
+        "estimator_seed": env_cfg.estimator_seed,
+        "estimator_params": dict(env_cfg.estimator_params),
+        "episodes": args.episodes,
+        "eval_seed": args.seed,
+        "eval_key": eval_key,
+        "validation": bool(args.validation),
+        "command": "python eval.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+        "train_command": _train_command(args.model),
+    }
+    rep = R.build_report(env, rollouts, meta, multi_pose_k=args.multi_pose)
+    if env_cfg.estimator == "marker" and "agent" in methods and args.table4_calibrations:
+        t = time.time()
+        n4 = args.viewpoints * args.table4_calibrations
+        k4 = jax.random.PRNGKey(eval_key + 500_000)  # its own held-out poses
+        r4 = R.evaluate(env, {"agent": builders["agent"]}, k4, n4)
+        rep["table4"] = R.table_iv(env, r4, args.viewpoints)
+        rep["table4"]["eval_key"] = eval_key + 500_000
+        print(f"  table IV       {time.time() - t:6.1f} s ({n4} episodes)", flush=True)
+    R.plot_add_curves(env, rollouts, out / "add_threshold.png")
+    R.plot_distributions(env, rollouts, out / "error_distributions.png")
+    if "agent" in methods:
+        steps = R.episode_states(env, builders["agent"][0], key, episode=0)
+        R.plot_trajectory(env, steps, out / "trajectory.png")
+    meta["seconds"] = time.time() - t0
+    atomic_write_text(out / "report.json", json.dumps(rep, indent=2))
+    md = R.to_markdown(rep)
+    atomic_write_text(out / "report.md", md + "\n")
+    print(_summary_lines(rep))
+    print(f"wrote {out}/report.md, report.json and 3 figures in {meta['seconds']:.0f} s")
     return 0
+
+
+def _train_command(model: Path):
+    p = model / "TRAIN_COMMAND"
+    return p.read_text().strip() if p.exists() else None
+
+
+def _summary_lines(rep):
+    from squeeze_jax.report import LABELS
+
+    lines = ["| method | hand-eye εt mean cm | median cm | εr mean ° | AUC | stopped | length |"]
+    lines.append("|---|---|---|---|---|---|---|")
+    for m, row in rep["methods"].items():
+        t, r = row["hand_eye"]["et_cm"], row["hand_eye"]["er_deg"]
+        lines.append(
+            f"| {LABELS[m]} | {t['mean']:.3f} | {t['median']:.3f} | {r['mean']:.3f} | "
+            f"{row['end_effector']['add_auc']:.2f} | "
+            + (f"{row['stopped']:.2f} | {row['mean_length']:.1f} |" if "stopped" in row else "| |")
+        )
+    for k in ("squeeze_ratio", "squeeze_ratio_hand_eye"):
+        if rep.get(k) is not None:
+            lines.append(f"{k.replace('_', ' ')} {rep[k]:.2f}")
+    return "\n".join(lines)
+
+
+def _ablation(args, policy, out) -> int:
+    """Train each variant of ``args.ablation`` from the model's config and plot Fig. 8/9."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    import squeeze_jax as sj
+    from squeeze_jax import evaluation as E
+    from squeeze_jax import report as R
+    from squeeze_jax import training
+
+    base = policy.config
+    results = []
+    for label, change in ABLATIONS[args.ablation]:
+        env_kw = dict(change)
+        if "step_r_deg" in env_kw:
+            env_kw["step_r"] = float(np.deg2rad(env_kw.pop("step_r_deg")))
+        cfg = dataclasses.replace(
+            base,
+            env=dataclasses.replace(base.env, **env_kw),
+            sac=dataclasses.replace(base.sac, total_env_steps=args.ablation_steps),
+        )
+        slug = "".join(c if c.isalnum() else "_" for c in label).strip("_")
+        run_dir = out / "ablations" / args.ablation / slug
+        print(f"ablation {args.ablation}: {label} -> {run_dir}", flush=True)
+        training.run(cfg, run_dir, progress=True)
+        pol = sj.load_policy(run_dir)
+        env = sj.make_env(pol.config.env)
+        key = jax.random.PRNGKey(E.EVAL_SEED_OFFSET + args.seed)
+        rr = R.evaluate(
+            env, {"agent": (lambda o, k, p=pol: p.act(o, k, True), False)}, key, args.episodes
+        )
+        et0, _ = E.hand_eye_errors(env, rr["initial"])
+        et1, _ = E.hand_eye_errors(env, rr["agent"].final)
+        results.append((label, run_dir, float(et0.mean() * 100), float(et1.mean() * 100)))
+    _plot_ablation(args.ablation, results, out / f"ablation_{args.ablation}.png")
+    lines = [
+        f"# Ablation: {args.ablation} ({args.ablation_steps} env steps per run)",
+        "",
+        "| variant | hand-eye εt mean initial cm | with the agent cm |",
+        "|---|---|---|",
+        *[f"| {lab} | {a:.3f} | {b:.3f} |" for lab, _, a, b in results],
+        "",
+        f"![reward curves](ablation_{args.ablation}.png)",
+    ]
+    training.atomic_write_text(out / f"ablation_{args.ablation}.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+def _plot_ablation(name, results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from squeeze_jax.report import _save
+    from squeeze_jax.training import ema_curve, read_log
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for label, run_dir, *_ in results:
+        rows = read_log(run_dir / "log.jsonl")
+        x = np.array([r["env_steps"] for r in rows])
+        ax.plot(x, ema_curve([r["mean_return"] for r in rows], 0.8), label=label)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode reward (EMA 0.8)")
+    ax.set_title(f"Ablation: {name} (paper Fig. {'8' if name == 'step_index' else '9'})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -15,15 +15,32 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from squeeze_jax import se3
 from squeeze_jax.calibration import _calibrate
-from squeeze_jax.env import Env
-from squeeze_jax.metrics import _pose_error
+from squeeze_jax.camera import _project
+from squeeze_jax.env import STOP, Env
+from squeeze_jax.metrics import _add, _pose_error
 
-__all__ = ["Rollout", "rollout", "hand_eye_errors", "end_effector_errors", "EVAL_SEED_OFFSET"]
+__all__ = [
+    "Rollout",
+    "rollout",
+    "hand_eye_errors",
+    "end_effector_errors",
+    "random_policy",
+    "gripper_add",
+    "make_oracle",
+    "make_model_based",
+    "predicted_add",
+    "EVAL_SEED_OFFSET",
+    "VALIDATION_SEED_OFFSET",
+]
 
 # Evaluation keys are PRNGKey(EVAL_SEED_OFFSET + seed): disjoint from training keys (the
 # trainer uses PRNGKey(seed) with small seeds) and from the estimator tuning key.
 EVAL_SEED_OFFSET = 1_000_003
+# Validation keys PRNGKey(VALIDATION_SEED_OFFSET + seed) are for choosing training settings
+# (``eval.py --validation``), so that nothing is tuned on the evaluation episodes.
+VALIDATION_SEED_OFFSET = 2_000_003
 
 
 class Rollout(NamedTuple):
@@ -34,16 +51,27 @@ class Rollout(NamedTuple):
     length: jnp.ndarray  # (episodes,) actions taken
 
 
-def rollout(env: Env, act: Callable, key, episodes: int) -> Rollout:
-    """Run ``episodes`` episodes of ``env`` with ``act(obs, key) -> action`` (vmapped)."""
+def rollout(env: Env, act: Callable, key, episodes: int, *, sees_state: bool = False) -> Rollout:
+    """Run ``episodes`` episodes of ``env`` with ``act(obs, key) -> action`` (vmapped).
+
+    The initial poses depend on ``key`` only, so every policy evaluated with the same key
+    starts from the same poses. A baseline that plans with the simulator passes
+    ``sees_state=True`` and is called as ``act(obs, key, state, env_key)``, where
+    ``env_key`` is the key the environment's step will use.
+    """
     k_reset, k_run = jax.random.split(key)
     state0, obs0 = jax.vmap(env.reset)(jax.random.split(k_reset, episodes))
 
     def body(carry, k):
         state, obs, done, stopped, length = carry
         k_act, k_env = jax.random.split(k)
-        a = jax.vmap(act)(obs, jax.random.split(k_act, episodes))
-        new, new_obs, _, d, info = jax.vmap(env.step)(jax.random.split(k_env, episodes), state, a)
+        k_acts = jax.random.split(k_act, episodes)
+        k_envs = jax.random.split(k_env, episodes)
+        if sees_state:
+            a = jax.vmap(act)(obs, k_acts, state, k_envs)
+        else:
+            a = jax.vmap(act)(obs, k_acts)
+        new, new_obs, _, d, info = jax.vmap(env.step)(k_envs, state, a)
         keep = lambda x, y: jnp.where(  # noqa: E731
             done.reshape(done.shape + (1,) * (x.ndim - 1)), x, y
         )
@@ -71,3 +99,115 @@ def hand_eye_errors(env: Env, states):
 def end_effector_errors(env: Env, states):
     """εt (m), εr (rad) of the estimate T_C_E_hat against the true T_C_E."""
     return _pose_error(env.scene.T_C_R @ states.T_R_E, states.T_C_E_hat)
+
+
+def gripper_add(env: Env, states):
+    """ADD (Eq. 1, m) of the estimates over the gripper's model points; +inf if invalid.
+
+    This is the paper's metric (Table II, Fig. 5) whatever points the reward uses.
+    """
+    T_true = env.scene.T_C_R @ states.T_R_E
+    add = _add(env.scene.points_E, T_true, states.T_C_E_hat)
+    return jnp.where(states.est_valid, add, jnp.inf)
+
+
+def random_policy(env: Env) -> Callable:
+    """Uniform over all 13 actions, stop included: the paper's random baseline."""
+    return lambda obs, key: jax.random.randint(key, (), 0, env.num_actions)
+
+
+def make_oracle(env: Env, target: str = "add") -> Callable:
+    """Greedy ground-truth oracle: an upper bound no real system has.
+
+    At each step it takes, for every one of the 12 moves, the image the environment would
+    take there (the same noise key) and scores it with the ground truth, moves to the
+    best-scoring neighbour, and stops when no neighbour beats the current pose. ``target``
+    "add": the true ADD of the estimate (the gripper's points; the paper's metric).
+    "hand_eye": the true εt of the single-pose calibration (Eq. 4), the evaluation's
+    metric. Greedy, so it can stop in a local minimum. Use with ``sees_state=True``.
+    """
+    if target not in ("add", "hand_eye"):
+        raise ValueError(f"target: 'add' or 'hand_eye', got {target!r}")
+    sc = env.scene
+
+    def score(T_R_E, T_hat, ok):
+        if target == "add":
+            s = _add(sc.points_E, sc.T_C_R @ T_R_E, T_hat)
+        else:
+            s = _pose_error(sc.T_C_R, _calibrate(T_hat, T_R_E))[0]
+        return jnp.where(ok & jnp.isfinite(s), s, jnp.inf)
+
+    def act(obs, key, state, env_key):
+        def candidate(a):
+            m = env.move(state, a)
+            T_hat, ok = env.estimate(env_key, sc, m.q)
+            return jnp.where(m.moved, score(m.T_R_E, T_hat, ok), jnp.inf)
+
+        scores = jax.vmap(candidate)(jnp.arange(STOP))
+        best = jnp.argmin(scores)
+        here = score(state.T_R_E, state.T_C_E_hat, state.est_valid)
+        return jnp.where(scores[best] < here, best, STOP).astype(jnp.int32)
+
+    return act
+
+
+def predicted_add(K, T_C_E, keypoints_E, points_E, sigma_px: float = 1.0):
+    """Predicted RMS ADD (m) of a pose fitted to ``keypoints_E`` seen with pixel noise.
+
+    First-order propagation: the keypoints' image Jacobian J (2N, 6) with respect to a
+    right perturbation of ``T_C_E`` gives Σ = σ² (JᵀJ)⁻¹ (the Cramér-Rao bound of PnP);
+    a model point x moves by A_x ξ with A_x = [R, -R[x]ₓ], so E[ADD²] ≈ mean_x tr(A_x Σ
+    A_xᵀ). Uses only the pose, the intrinsics and the model: no ground truth.
+    """
+
+    def uv(xi):
+        T = T_C_E @ se3._make(se3._exp_so3(xi[3:]), xi[:3])
+        return _project(K, T, keypoints_E)[0].reshape(-1)
+
+    J = jax.jacfwd(uv)(jnp.zeros(6, T_C_E.dtype))
+    info = J.T @ J + 1e-12 * jnp.eye(6, dtype=J.dtype)
+    cov = sigma_px**2 * jnp.linalg.inv(info)
+    R = T_C_E[:3, :3]
+    A = jnp.concatenate(
+        [jnp.broadcast_to(R, (points_E.shape[0], 3, 3)), -R @ se3._hat(points_E)], axis=-1
+    )
+    var = jnp.einsum("nij,jk,nik->n", A, cov, A)
+    return jnp.sqrt(jnp.mean(var))
+
+
+def make_model_based(env: Env, min_gain: float = 0.0) -> Callable:
+    """Training-free baseline: move to the neighbour of smallest predicted ADD.
+
+    The neighbour's camera pose is predicted from the current estimate through the
+    current single-pose calibration (T_C_R_hat = T_C_E_hat inv(T_R_E), Eq. 4) and the
+    kinematics; its error from ``predicted_add`` (the PnP covariance of the model's
+    keypoints). Stops when no neighbour is predicted better (by the relative ``min_gain``).
+    It sees neither the ground truth nor the estimator's bias. The fitted points are the
+    gripper's keypoints, or the plate's four corners for the ``marker`` family.
+    ``sees_state=True``.
+    """
+    sc = env.scene
+    keypoints_E = sc.keypoints_E
+    if env.config.estimator == "marker":
+        from squeeze_jax.estimators import _T_M_ARUCO, MarkerParams, marker_corners
+
+        side = float(dict(env.config.estimator_params).get("side_m", MarkerParams().side_m))
+
+        T_E_A = se3._inverse(sc.T_6_E) @ sc.T_6_M @ jnp.asarray(_T_M_ARUCO, sc.T_6_M.dtype)
+        keypoints_E = se3._transform_points(T_E_A, jnp.asarray(marker_corners(side), T_E_A.dtype))
+
+    def act(obs, key, state, env_key):
+        T_C_R_hat = state.T_C_E_hat @ se3._inverse(state.T_R_E)
+        here = predicted_add(sc.K, state.T_C_E_hat, keypoints_E, sc.points_E)
+
+        def candidate(a):
+            m = env.move(state, a)
+            p = predicted_add(sc.K, T_C_R_hat @ m.T_R_E, keypoints_E, sc.points_E)
+            return jnp.where(m.moved & jnp.isfinite(p), p, jnp.inf)
+
+        pred = jax.vmap(candidate)(jnp.arange(STOP))
+        best = jnp.argmin(pred)
+        go = (pred[best] < (1.0 - min_gain) * here) & state.est_valid
+        return jnp.where(go, best, STOP).astype(jnp.int32)
+
+    return act

@@ -138,6 +138,23 @@ def _chunk_line(m: dict, elapsed: float) -> dict:
     return out
 
 
+def ema_curve(y, ema: float) -> np.ndarray:
+    """Exponential moving average ``s_i = ema s_(i-1) + (1 - ema) y_i``, ``s_0 = y_0``."""
+    y = np.asarray(y, float)
+    s = np.empty_like(y)
+    acc = y[0] if len(y) else 0.0
+    for i, v in enumerate(y):
+        acc = ema * acc + (1 - ema) * v if i else v
+        s[i] = acc
+    return s
+
+
+def read_log(log_path: Path) -> list[dict]:
+    """The chunk lines of a run's log.jsonl that saw at least one finished episode."""
+    rows = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line]
+    return [r for r in rows if r["episodes"] > 0]
+
+
 def plot_reward_curve(log_path: Path, png_path: Path, ema: float | None = None) -> None:
     """Exponential moving average of the mean episode return per chunk (paper Fig. 8).
 
@@ -149,19 +166,14 @@ def plot_reward_curve(log_path: Path, png_path: Path, ema: float | None = None) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(line) for line in Path(log_path).read_text().splitlines() if line]
-    rows = [r for r in rows if r["episodes"] > 0]
+    rows = read_log(log_path)
     if not rows:
         return
     x = np.array([r["env_steps"] for r in rows])
     y = np.array([r["mean_return"] for r in rows])
     if ema is None:
         ema = max(0.5, 1.0 - 5.0 / len(y))
-    s = np.empty_like(y)
-    acc = y[0]
-    for i, v in enumerate(y):
-        acc = ema * acc + (1 - ema) * v if i else v
-        s[i] = acc
+    s = ema_curve(y, ema)
     fig, ax = plt.subplots(figsize=(6, 3.6))
     ax.plot(x, y, "o-", alpha=0.35, ms=3, label="mean per chunk")
     ax.plot(x, s, lw=2, label=f"EMA ({ema:.2f})")

@@ -194,36 +194,3 @@ print("sharded ok")
     )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "sharded ok" in r.stdout
-
-
-@pytest.mark.slow
-def test_eval_cli_on_the_shipped_depth_agent_and_a_missing_model(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "eval.py"),
-            "--model",
-            str(ROOT / "models/depth"),
-            "--episodes",
-            "4",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=ROOT,
-    )
-    assert r.returncode == 0, r.stderr[-2000:]
-    rows = [x for x in r.stdout.splitlines() if x.startswith("| ")]
-    assert [x.split("|")[1].strip() for x in rows[1:]] == [
-        "initial pose",
-        "agent (argmax)",
-        "agent (sampled)",
-        "random",
-    ]
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "eval.py"), "--model", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert r.returncode == 2 and "config.json is missing" in r.stderr

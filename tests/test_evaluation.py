@@ -1,0 +1,192 @@
+"""Evaluation: baselines, report tables, Table III/IV plumbing, shipped agents, eval.py CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import chex
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation as Rot
+
+import squeeze_jax as sj
+from squeeze_jax import evaluation as E
+from squeeze_jax import report as R
+from squeeze_jax.env import STOP
+
+ROOT = Path(__file__).resolve().parents[1]
+FAMILIES = ("depth", "keypoint", "zero_shot", "marker")
+STAT_KEYS = {"mean", "std", "median", "mad", "iqr_mean", "iqr_std"}
+
+
+@pytest.fixture(scope="module")
+def depth_env():
+    return sj.make_env(sj.EnvConfig(estimator="depth"))
+
+
+@pytest.fixture(scope="module")
+def small_eval(depth_env):
+    """Every baseline on the same 6 episodes (one compiled rollout each)."""
+    env = depth_env
+    pol = sj.load_policy(ROOT / "models/depth")
+    policies = {
+        "agent": (lambda o, k: pol.act(o, k, True), False),
+        "random": (E.random_policy(env), False),
+        "oracle": (E.make_oracle(env), True),
+        "oracle_hand_eye": (E.make_oracle(env, "hand_eye"), True),
+        "model_based": (E.make_model_based(env), True),
+    }
+    return R.evaluate(env, policies, jax.random.PRNGKey(11), 6)
+
+
+def test_oracle_never_ends_worse_than_it_started_and_moves(small_eval):
+    r = small_eval["oracle"]
+    env = sj.make_env(sj.EnvConfig(estimator="depth"))
+    add0 = np.asarray(E.gripper_add(env, r.initial))
+    add1 = np.asarray(E.gripper_add(env, r.final))
+    np.testing.assert_allclose(add0, np.asarray(r.initial.add_0), rtol=1e-6)
+    assert np.all(add1 <= add0)
+    assert np.any(add1 < add0) and np.all(r.length >= 1)
+    assert np.all(np.asarray(r.actions)[np.asarray(r.actions) >= 0] <= STOP)
+    r = small_eval["oracle_hand_eye"]
+    et0, _ = E.hand_eye_errors(env, r.initial)
+    et1, _ = E.hand_eye_errors(env, r.final)
+    assert np.all(np.asarray(et1) <= np.asarray(et0)) and np.any(et1 < et0)
+    with pytest.raises(ValueError, match="target"):
+        E.make_oracle(env, "auc")
+
+
+def test_all_methods_start_from_the_same_poses_and_report_has_every_key(depth_env, small_eval):
+    meta = {"model": "models/depth", "estimator": "depth", "estimator_seed": 0,
+            "episodes": 6, "eval_key": 11, "command": "test", "seconds": 0.0}  # fmt: skip
+    rep = R.build_report(depth_env, small_eval, meta, multi_pose_k=3)
+    assert set(rep["methods"]) == {
+        "initial", "agent", "random", "oracle", "oracle_hand_eye", "model_based"
+    }  # fmt: skip
+    for row in rep["methods"].values():
+        for target in ("hand_eye", "end_effector"):
+            assert set(row[target]["et_cm"]) == STAT_KEYS
+            assert set(row[target]["er_deg"]) == STAT_KEYS
+            assert 0.0 <= row[target]["add_auc"] <= 100.0
+        assert row["multi_pose"]["calibrations"] == 2
+    # The table's numbers are sj.summary of the errors, in cm.
+    et, _ = E.hand_eye_errors(depth_env, small_eval["agent"].final)
+    s = sj.summary(et * 100)
+    got = rep["methods"]["agent"]["hand_eye"]["et_cm"]
+    np.testing.assert_allclose([got["mean"], got["mad"]], [s.mean, s.mad], rtol=1e-6)
+    he = {m: rep["methods"][m]["hand_eye"]["et_cm"]["mean"] for m in rep["methods"]}
+    expected = (he["initial"] - he["agent"]) / (he["initial"] - he["oracle_hand_eye"])
+    np.testing.assert_allclose(rep["squeeze_ratio_hand_eye"], expected)
+    md = R.to_markdown(rep)
+    assert "Table I" in md and "Table II" in md and "Table III" in md and "DenseFusion" in md
+
+
+def _pnp_cv2(K, P, uv):
+    ok, rvec, tvec = cv2.solvePnP(P, uv, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = tvec.ravel()
+    return T
+
+
+def test_predicted_add_matches_monte_carlo_of_cv2_solvepnp(scene):
+    """The model-based baseline's covariance against OpenCV PnP under pixel noise σ = 1."""
+    K = np.asarray(scene.K, np.float64)
+    P = np.asarray(scene.keypoints_E, np.float64)
+    pts = np.asarray(scene.points_E, np.float64)
+    T = np.eye(4)
+    T[:3, :3] = Rot.from_euler("xyz", [170, 10, 30], degrees=True).as_matrix()
+    T[:3, 3] = [0.05, -0.03, 0.55]
+    uv0 = (P @ T[:3, :3].T + T[:3, 3]) @ K.T
+    uv0 = uv0[:, :2] / uv0[:, 2:]
+    rng = np.random.default_rng(0)
+    sq = []
+    for _ in range(400):
+        T_hat = _pnp_cv2(K, P, uv0 + rng.normal(size=uv0.shape))
+        d = (pts @ T[:3, :3].T + T[:3, 3]) - (pts @ T_hat[:3, :3].T + T_hat[:3, 3])
+        sq.append(np.mean(np.sum(d**2, -1)))
+    mc = np.sqrt(np.mean(sq))
+    for f in (E.predicted_add, jax.jit(E.predicted_add)):
+        pred = float(f(jnp.asarray(K), jnp.asarray(T), jnp.asarray(P), jnp.asarray(pts)))
+        assert abs(pred / mc - 1) < 0.15, (pred, mc)
+
+
+def test_multi_pose_and_table_iv_recover_the_truth_from_noise_free_states(depth_env):
+    """Table III/IV plumbing: exact estimates give zero error for every solver."""
+    sc = depth_env.scene
+    s = sj.sample_initial(sc, jax.random.PRNGKey(5), 40)
+    T_R_E = s.T_R_E
+    T_C_E = sc.T_C_R @ T_R_E
+    states = sj.EnvState(
+        s.q, s.pose6, T_R_E, T_C_E, jnp.ones(40, bool), jnp.zeros(40), jnp.zeros(40),
+        jnp.zeros(40, jnp.int32), jnp.ones(40, bool),
+    )  # fmt: skip
+    mp = R._multi_pose(depth_env, states, 10)
+    assert mp["calibrations"] == 4 and mp["et_cm"]["mean"] < 1e-3 and mp["er_deg"]["mean"] < 1e-3
+    fake = {"initial": states, "agent": E.Rollout(states, states, None, None, None)}
+    t4 = R.table_iv(depth_env, fake, viewpoints=20)
+    assert t4["calibrations"] == 2
+    for name in ("initial", "agent"):
+        for m, row in t4[name].items():
+            assert row["valid"] == 1.0, m
+            assert row["et_cm"]["mean"] < 0.05 and row["er_deg"]["mean"] < 0.05, (m, row)
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_shipped_agent_loads_acts_and_records_its_command(family):
+    d = ROOT / "models" / family
+    pol = sj.load_policy(d)
+    assert pol.estimator == family
+    cmd = (d / "TRAIN_COMMAND").read_text()
+    assert f"--estimator {family}" in cmd and "train.py" in cmd
+    obs = jnp.zeros((3, 13 if pol.config.env.include_step else 12))
+    act = jax.jit(jax.vmap(lambda o, k: pol.act(o, k, True)))
+    a = act(obs, jax.random.split(jax.random.PRNGKey(0), 3))
+    chex.assert_shape(a, (3,))
+    assert bool(jnp.all((a >= 0) & (a < 13)))
+
+
+def _run_eval(args, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("eval_cli", ROOT / "eval.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    code = mod.main([str(a) for a in args])
+    return code, capsys.readouterr()
+
+
+def test_eval_rejects_another_family_a_missing_file_and_a_corrupted_checkpoint(tmp_path, capsys):
+    code, out = _run_eval(["--model", ROOT / "models/depth", "--estimator", "keypoint"], capsys)
+    assert code == 2 and "trained with the 'depth' estimator" in out.err
+    code, out = _run_eval(["--model", tmp_path / "nothing"], capsys)
+    assert code == 2 and "config.json is missing" in out.err
+    bad = tmp_path / "bad"
+    shutil.copytree(ROOT / "models/depth", bad, ignore=shutil.ignore_patterns("checkpoint*"))
+    (bad / "policy.msgpack").write_bytes(b"\x93garbage")
+    code, out = _run_eval(["--model", bad], capsys)
+    assert code == 2 and "corrupted" in out.err
+    (bad / "config.json").write_text("{not json")
+    code, out = _run_eval(["--model", bad], capsys)
+    assert code == 2 and "not a valid run config" in out.err
+
+
+@pytest.mark.slow
+def test_eval_cli_writes_report_and_figures(tmp_path, capsys):
+    out = tmp_path / "ev"
+    code, cap = _run_eval(
+        ["--model", ROOT / "models/depth", "--episodes", 4, "--multi-pose", 2, "--out", out,
+         "--methods", "agent,random,oracle,model_based"],
+        capsys,
+    )  # fmt: skip
+    assert code == 0, cap.err[-2000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert set(rep["methods"]) == {"initial", "agent", "random", "oracle", "model_based"}
+    assert rep["meta"]["eval_key"] == E.EVAL_SEED_OFFSET
+    for f in ("report.md", "add_threshold.png", "error_distributions.png", "trajectory.png"):
+        assert (out / f).stat().st_size > 1000, f
