@@ -65,6 +65,17 @@ def _mT(x):
     return jnp.swapaxes(x, -1, -2)
 
 
+def _after(x, *deps):
+    """``x``, but only once ``deps`` are computed (``lax.optimization_barrier``).
+
+    Orders independent LAPACK calls (SVD, eigh, LU) one after the other. jaxlib's CPU
+    LAPACK kernels split a batch over the intra-op thread pool; two of them running at
+    once on a 2-core machine can each wait for the other's threads and deadlock (seen
+    with ``method="shah"`` at 1000 problems). Costs nothing measurable.
+    """
+    return jax.lax.optimization_barrier((x, deps))[0]
+
+
 def _rigid(T):
     finite = jnp.all(jnp.isfinite(T))
     Ts = jnp.where(finite, T, jnp.eye(4, dtype=T.dtype))
@@ -81,9 +92,37 @@ def _pairs(K):
     return i, j
 
 
-def _rel(T, i, j):
-    """T_j @ inv(T_i) for the pairs."""
-    return T[j] @ se3._inverse(T[i])
+def _mm(a, b):
+    """a @ b for 3x3 blocks. Rigid 4x4 products go through their 3x3 blocks because XLA
+    on CPU runs batched 4x4 dots about 50x slower than 3x3 ones (measured, jax 0.10)."""
+    return a @ b
+
+
+def _rel(T, i=None, j=None):
+    """T_j @ inv(T_i) for all K(K-1)/2 pairs i < j, as blocks (R_j R_i^T, t_j - R_ij t_i).
+
+    The pairs are built from static slices (offset d = j - i), not a gather, which XLA
+    on CPU runs several times faster; ``i``, ``j`` (np arrays) give an explicit order.
+    """
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    K = T.shape[-3]
+    if i is None:
+        Rj = jnp.concatenate([R[..., d:, :, :] for d in range(1, K)], axis=-3)
+        Ri = jnp.concatenate([R[..., : K - d, :, :] for d in range(1, K)], axis=-3)
+        tj = jnp.concatenate([t[..., d:, :] for d in range(1, K)], axis=-2)
+        ti = jnp.concatenate([t[..., : K - d, :] for d in range(1, K)], axis=-2)
+    else:
+        Rj, Ri, tj, ti = R[..., j, :, :], R[..., i, :, :], t[..., j, :], t[..., i, :]
+    R_ij = _mm(Rj, _mT(Ri))
+    t_ij = tj - jnp.sum(R_ij * ti[..., None, :], axis=-1)
+    return R_ij, t_ij
+
+
+def _rigid_mm(T, U):
+    """T @ U for rigid 4x4 transforms via their blocks (see ``_mm``)."""
+    R = _mm(T[..., :3, :3], U[..., :3, :3])
+    t = jnp.sum(T[..., :3, :3] * U[..., None, :3, 3], axis=-1) + T[..., :3, 3]
+    return se3._make(R, t)
 
 
 def _chordal_mean(T, w=None):
@@ -124,18 +163,35 @@ def _quat_mul_R(q):
     )
 
 
+def _solve3(N, b):
+    """x = N^-1 b for one 3x3 system by the adjugate (Cramer's rule).
+
+    Batched over problems, this element-wise form runs several times faster on CPU than
+    the LAPACK call behind ``jnp.linalg.solve``. A singular N gives a non-finite x, which
+    the callers flag as invalid.
+    """
+    c0, c1, c2 = N[:, 0], N[:, 1], N[:, 2]
+    adj = jnp.stack([jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)])  # rows
+    det = jnp.dot(c0, adj[0])
+    return (adj @ b) / det
+
+
 def _translation_ls(RA, tA, tB, RX):
     """t_X minimising sum ||(R_A - I) t_X - (R_X t_B - t_A)||^2."""
     C = RA - jnp.eye(3, dtype=RA.dtype)
     d = tB @ RX.T - tA
     N = jnp.einsum("pba,pbc->ac", C, C)
     b = jnp.einsum("pba,pb->a", C, d)
-    return jnp.linalg.solve(N + 1e-300 * jnp.eye(3, dtype=N.dtype), b)
+    return _solve3(N, b)
 
 
 def _axis_ok(RA):
-    """True if the motion rotation vectors span at least two directions."""
-    a = se3._log_so3(RA)
+    """True if the motion rotation axes span at least two directions.
+
+    Uses v = 2 q_xyz = 2 sin(θ/2) axis (≈ the rotation vector for small θ, well defined up
+    to sign at 180°; the Gram matrix ignores the sign), cheaper than the log map.
+    """
+    a = 2.0 * se3._matrix_to_quat(RA)[..., 1:]
     s = jnp.sqrt(jnp.clip(jnp.linalg.eigvalsh(a.T @ a / a.shape[0]), 0.0))  # ascending
     return (s[1] > _MIN_AXIS_SPREAD) & (s[1] > _REL_AXIS_SPREAD * s[2])
 
@@ -161,7 +217,7 @@ def _tsai(RA, tA, RB, tB):
     d = Pc - Pg
     N = jnp.einsum("pba,pbc->ac", S, S)
     b = jnp.einsum("pba,pb->a", S, d)
-    Pp = jnp.linalg.solve(N + 1e-300 * jnp.eye(3, dtype=N.dtype), b)
+    Pp = _solve3(N, b)
     P = 2 * Pp / jnp.sqrt(1 + jnp.sum(Pp * Pp))
     RX = _rot_from_mrp2(P)
     return RX, _translation_ls(RA, tA, tB, RX)
@@ -195,7 +251,7 @@ def _andreff(RA, tA, RB, tB):
     rhs = jnp.concatenate([jnp.zeros((P, 9), dt), tA], axis=-1).reshape(P * 12)
     x = jnp.linalg.solve(A.T @ A + 1e-300 * jnp.eye(12, dtype=dt), A.T @ rhs)
     R = x[:9].reshape(3, 3)
-    det = jnp.linalg.det(R)
+    det = se3._det3(R)
     det = jnp.where(det == 0, 1.0, det)
     R = R * (jnp.sign(det) / jnp.abs(det) ** (1.0 / 3.0))
     return se3._project_to_so3(R), x[9:]
@@ -262,20 +318,26 @@ _AXXB = {
 
 
 def _normalise_rot(R):
-    det = jnp.linalg.det(R)
+    det = se3._det3(R)
     det = jnp.where(det == 0, 1.0, det)
     return se3._project_to_so3(R * (jnp.sign(det) / jnp.abs(det) ** (1.0 / 3.0)))
 
 
 def _rw_translation(RA, tA, RB, tB, RY, RZ):
-    """t_Y, t_Z minimising sum ||R_A t_Y - t_Z - (R_Z t_B - t_A)||^2."""
-    dt = RA.dtype
+    """t_Y, t_Z minimising sum_k ||R_A,k t_Y - t_Z - d_k||^2, d_k = R_Z t_B,k - t_A,k.
+
+    The 6x6 normal equations reduce in closed form (R_A^T R_A = I): with M = sum R_A,k,
+    D = sum d_k, b = sum R_A,k^T d_k, (K I - M^T M / K) t_Y = b - M^T D / K and
+    t_Z = (M t_Y - D) / K; one 3x3 solve, no LAPACK call.
+    """
     K = RA.shape[0]
-    C = jnp.concatenate([RA, -jnp.broadcast_to(jnp.eye(3, dtype=dt), RA.shape)], axis=-1)
-    C = C.reshape(K * 3, 6)
-    d = (tB @ RZ.T - tA).reshape(K * 3)
-    x = jnp.linalg.solve(C.T @ C + 1e-300 * jnp.eye(6, dtype=dt), C.T @ d)
-    return x[:3], x[3:]
+    d = tB @ RZ.T - tA
+    M = jnp.sum(RA, axis=0)
+    D = jnp.sum(d, axis=0)
+    b = jnp.einsum("kba,kb->a", RA, d)
+    S = K * jnp.eye(3, dtype=RA.dtype) - M.T @ M / K
+    tY = _solve3(S, b - M.T @ D / K)
+    return tY, (M @ tY - D) / K
 
 
 def _shah(RA, tA, RB, tB):
@@ -284,7 +346,8 @@ def _shah(RA, tA, RB, tB):
     T = jnp.einsum("kac,kbd->abcd", RB, RA).reshape(9, 9)
     U, s, Vt = jnp.linalg.svd(T)
     RY = _normalise_rot(Vt[0].reshape(3, 3).T)
-    RZ = _normalise_rot(U[:, 0].reshape(3, 3).T)
+    RZ = _normalise_rot(_after(U[:, 0], RY).reshape(3, 3).T)
+    RZ = _after(RZ, RY)
     tY, tZ = _rw_translation(RA, tA, RB, tB, RY, RZ)
     ok = s[1] < (1.0 - 1e-9) * K
     return RY, tY, RZ, tZ, ok
@@ -306,7 +369,7 @@ def _li(RA, tA, RB, tB):
     rhs = jnp.concatenate([jnp.zeros((K, 9), dt), -tA], axis=-1).reshape(K * 12)
     x = jnp.linalg.solve(A.T @ A + 1e-300 * jnp.eye(24, dtype=dt), A.T @ rhs)
     RY = _normalise_rot(x[:9].reshape(3, 3))
-    RZ = _normalise_rot(x[9:18].reshape(3, 3))
+    RZ = _normalise_rot(_after(x[9:18], RY).reshape(3, 3))
     return RY, x[18:21], RZ, x[21:24]
 
 
@@ -323,16 +386,18 @@ def _hand_eye_single(T_R_E, T_C_M, method):
         return eye, eye, jnp.array(False)
     ok_in = _rigid(T_R_E) & _rigid(T_C_M)
     T_R_E, T_C_M = _sanitize_T(T_R_E), _sanitize_T(T_C_M)
-    i, j = _pairs(K)
-    A = _rel(T_R_E, i, j)
-    B = _rel(T_C_M, i, j)
-    ok = ok_in & _axis_ok(A[:, :3, :3]) & _axis_ok(B[:, :3, :3])
+    RA, tA = _rel(T_R_E)
+    RB, tB = _rel(T_C_M)
+    ok_A = _axis_ok(RA)
+    ok = ok_in & ok_A & _axis_ok(_after(RB, ok_A))
+    RA, tA, RB, tB = _after((RA, tA, RB, tB), ok)
     if method in _AXXB:
-        RX, tX = _AXXB[method](A[:, :3, :3], A[:, :3, 3], B[:, :3, :3], B[:, :3, 3])
+        RX, tX = _AXXB[method](RA, tA, RB, tB)
         T_R_C = se3._make(RX, tX)
         T_C_R = se3._inverse(T_R_C)
-        T_E_M = _chordal_mean(se3._inverse(T_R_E) @ T_R_C @ T_C_M)
+        T_E_M = _chordal_mean(_rigid_mm(_rigid_mm(se3._inverse(T_R_E), T_R_C), T_C_M))
     else:
+        T_R_E, T_C_M = _after((T_R_E, T_C_M), ok)
         args = (T_C_M[:, :3, :3], T_C_M[:, :3, 3], T_R_E[:, :3, :3], T_R_E[:, :3, 3])
         if method == "shah":
             RY, tY, RZ, tZ, ok_s = _shah(*args)

@@ -256,9 +256,19 @@ def _geodesic_angle(R_a: jax.Array, R_b: jax.Array) -> jax.Array:
     return _rotation_angle(_mT(R_a) @ R_b)
 
 
+def _det3(M: jax.Array) -> jax.Array:
+    """Determinant of 3x3 matrices (..., 3, 3) as the triple product c0 . (c1 x c2).
+
+    Element-wise, no LAPACK call: besides being faster for small batched matrices, this
+    avoids a jaxlib CPU deadlock seen when two batched LAPACK kernels run at once on a
+    2-core machine (each waits for the other's share of the same thread pool).
+    """
+    return jnp.sum(M[..., :, 0] * jnp.cross(M[..., :, 1], M[..., :, 2]), axis=-1)
+
+
 def _project_to_so3(M: jax.Array) -> jax.Array:
     U, _, Vt = jnp.linalg.svd(M)
-    d = jnp.sign(jnp.linalg.det(U) * jnp.linalg.det(Vt))
+    d = jnp.sign(_det3(U) * _det3(Vt))
     d = jnp.where(d == 0, 1.0, d)
     ones = jnp.ones_like(d)
     scale = jnp.stack([ones, ones, d], axis=-1)
@@ -270,7 +280,7 @@ def _is_rotation(R: jax.Array, atol: float | None = None) -> jax.Array:
         atol = 1e-8 if R.dtype == jnp.float64 else 1e-4
     eye = jnp.eye(3, dtype=R.dtype)
     ortho = jnp.max(jnp.abs(_mT(R) @ R - eye), axis=(-2, -1))
-    det = jnp.linalg.det(R)
+    det = _det3(R)
     return (ortho <= atol) & (jnp.abs(det - 1.0) <= atol)
 
 

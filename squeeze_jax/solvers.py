@@ -143,7 +143,7 @@ def _kabsch(P, Q, w):
     pm, qm = _wmean(P, w), _wmean(Q, w)
     H = ((P - pm) * w[:, None]).T @ (Q - qm)  # sum w p q^T
     U, _, Vt = jnp.linalg.svd(H)
-    d = jnp.sign(jnp.linalg.det(Vt.T @ U.T))
+    d = jnp.sign(se3._det3(Vt.T @ U.T))
     d = jnp.where(d == 0, 1.0, d)
     D = jnp.diag(jnp.stack([jnp.ones_like(d), jnp.ones_like(d), d]))
     R = Vt.T @ D @ U.T
@@ -386,7 +386,7 @@ def _dlt(P, xy, w):
     M = Ti_inv @ Pn
     Mr = M[:, :3] * sP
     mt = M[:, 3] - Mr @ cP
-    d = jnp.linalg.det(Mr)
+    d = se3._det3(Mr)
     sign = jnp.where(d < 0, -1.0, 1.0)
     scale = jnp.cbrt(jnp.abs(d))
     R = se3._project_to_so3(sign * Mr)
