@@ -268,7 +268,7 @@ def _ablation(args, policy, out) -> int:
             env=dataclasses.replace(base.env, **env_kw),
             sac=dataclasses.replace(base.sac, total_env_steps=args.ablation_steps),
         )
-        slug = "".join(c if c.isalnum() else "_" for c in label).strip("_")
+        slug = "".join(c if c.isascii() and c.isalnum() else "_" for c in label).strip("_")
         run_dir = out / "ablations" / args.ablation / slug
         print(f"ablation {args.ablation}: {label} -> {run_dir}", flush=True)
         training.run(cfg, run_dir, progress=True)
