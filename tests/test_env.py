@@ -173,4 +173,4 @@ def test_workspace_reward_points_score_the_calibration_over_the_workspace(scene)
     s_ee, _ = env_ee.reset(jax.random.PRNGKey(2))
     assert float(s_ee.add_0) < 0.5 * float(s.add_0)
     with pytest.raises(ValueError, match="reward_points"):
-        make_env(EnvConfig(reward_points="base"))
+        make_env(EnvConfig(reward_points="gripper"))
