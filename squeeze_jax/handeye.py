@@ -87,40 +87,27 @@ def _sanitize_T(T):
     return jnp.where(ok, T, jnp.eye(4, dtype=T.dtype))
 
 
-def _pairs(K):
-    i, j = np.triu_indices(K, k=1)
-    return i, j
-
-
-def _mm(a, b):
-    """a @ b for 3x3 blocks. Rigid 4x4 products go through their 3x3 blocks because XLA
-    on CPU runs batched 4x4 dots about 50x slower than 3x3 ones (measured, jax 0.10)."""
-    return a @ b
-
-
-def _rel(T, i=None, j=None):
+def _rel(T):
     """T_j @ inv(T_i) for all K(K-1)/2 pairs i < j, as blocks (R_j R_i^T, t_j - R_ij t_i).
 
     The pairs are built from static slices (offset d = j - i), not a gather, which XLA
-    on CPU runs several times faster; ``i``, ``j`` (np arrays) give an explicit order.
+    on CPU runs several times faster. Rigid products go through their 3x3 blocks: XLA on
+    CPU runs batched 4x4 dots about 50x slower than 3x3 ones (measured, jax 0.10).
     """
     R, t = T[..., :3, :3], T[..., :3, 3]
     K = T.shape[-3]
-    if i is None:
-        Rj = jnp.concatenate([R[..., d:, :, :] for d in range(1, K)], axis=-3)
-        Ri = jnp.concatenate([R[..., : K - d, :, :] for d in range(1, K)], axis=-3)
-        tj = jnp.concatenate([t[..., d:, :] for d in range(1, K)], axis=-2)
-        ti = jnp.concatenate([t[..., : K - d, :] for d in range(1, K)], axis=-2)
-    else:
-        Rj, Ri, tj, ti = R[..., j, :, :], R[..., i, :, :], t[..., j, :], t[..., i, :]
-    R_ij = _mm(Rj, _mT(Ri))
+    Rj = jnp.concatenate([R[..., d:, :, :] for d in range(1, K)], axis=-3)
+    Ri = jnp.concatenate([R[..., : K - d, :, :] for d in range(1, K)], axis=-3)
+    tj = jnp.concatenate([t[..., d:, :] for d in range(1, K)], axis=-2)
+    ti = jnp.concatenate([t[..., : K - d, :] for d in range(1, K)], axis=-2)
+    R_ij = Rj @ _mT(Ri)
     t_ij = tj - jnp.sum(R_ij * ti[..., None, :], axis=-1)
     return R_ij, t_ij
 
 
 def _rigid_mm(T, U):
-    """T @ U for rigid 4x4 transforms via their blocks (see ``_mm``)."""
-    R = _mm(T[..., :3, :3], U[..., :3, :3])
+    """T @ U for rigid 4x4 transforms via their 3x3 blocks (see ``_rel``)."""
+    R = T[..., :3, :3] @ U[..., :3, :3]
     t = jnp.sum(T[..., :3, :3] * U[..., None, :3, 3], axis=-1) + T[..., :3, 3]
     return se3._make(R, t)
 
@@ -347,7 +334,6 @@ def _shah(RA, tA, RB, tB):
     U, s, Vt = jnp.linalg.svd(T)
     RY = _normalise_rot(Vt[0].reshape(3, 3).T)
     RZ = _normalise_rot(_after(U[:, 0], RY).reshape(3, 3).T)
-    RZ = _after(RZ, RY)
     tY, tZ = _rw_translation(RA, tA, RB, tB, RY, RZ)
     ok = s[1] < (1.0 - 1e-9) * K
     return RY, tY, RZ, tZ, ok

@@ -9,7 +9,6 @@ figures. SI units inside, cm / ° only here, in the reports.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -36,7 +35,6 @@ __all__ = [
     "plot_add_curves",
     "plot_distributions",
     "plot_trajectory",
-    "write_json",
 ]
 
 METHODS = (
@@ -395,10 +393,6 @@ def to_markdown(rep: dict) -> str:
         "",
     ]
     return "\n".join(lines)
-
-
-def write_json(path: Path, obj) -> str:
-    return json.dumps(obj, indent=2, allow_nan=True)
 
 
 # --------------------------------------------------------------------------- plots
