@@ -163,24 +163,51 @@ def _solve3(N, b):
     return (adj @ b) / det
 
 
+def _gram(X, y=None):
+    """sum_p X_p^T X_p (and sum_p X_p^T y_p) for stacked blocks X (P, r, n), y (P, r).
+
+    Written as one contraction over the P*r stacked rows: XLA on CPU runs the equivalent
+    two-index contraction (``einsum("pba,pbc->ac")``) batched over problems ~8x slower
+    (measured, jax 0.10).
+    """
+    Xr = X.reshape(-1, X.shape[-1])
+    G = Xr.T @ Xr
+    return G if y is None else (G, Xr.T @ y.reshape(-1))
+
+
 def _translation_ls(RA, tA, tB, RX):
     """t_X minimising sum ||(R_A - I) t_X - (R_X t_B - t_A)||^2."""
     C = RA - jnp.eye(3, dtype=RA.dtype)
     d = tB @ RX.T - tA
-    N = jnp.einsum("pba,pbc->ac", C, C)
-    b = jnp.einsum("pba,pb->a", C, d)
+    N, b = _gram(C, d)
     return _solve3(N, b)
 
 
-def _axis_ok(RA):
-    """True if the motion rotation axes span at least two directions.
-
-    Uses v = 2 q_xyz = 2 sin(θ/2) axis (≈ the rotation vector for small θ, well defined up
-    to sign at 180°; the Gram matrix ignores the sign), cheaper than the log map.
-    """
-    a = 2.0 * se3._matrix_to_quat(RA)[..., 1:]
+def _axis_spread_ok(a):
+    """Flag from the (P, 3) motion axes ``a``: do they span at least two directions?"""
     s = jnp.sqrt(jnp.clip(jnp.linalg.eigvalsh(a.T @ a / a.shape[0]), 0.0))  # ascending
     return (s[1] > _MIN_AXIS_SPREAD) & (s[1] > _REL_AXIS_SPREAD * s[2])
+
+
+def _pair_axes(R):
+    """2 q_xyz of every pair motion R_j R_i^T (i < j) from the K poses' rotations ``R``.
+
+    v = 2 q_xyz = 2 sin(θ/2) axis is ≈ the rotation vector for small θ and well defined up
+    to sign at 180° (the Gram matrix in ``_axis_spread_ok`` ignores the sign); cheaper than
+    the log map. The vector part of q_j ⊗ conj(q_i) is bilinear in the poses' quaternions,
+    so K conversions replace K(K-1)/2 matrix products and conversions.
+    """
+    q = se3._matrix_to_quat(R)
+    K = R.shape[0]
+    qj = jnp.concatenate([q[d:] for d in range(1, K)])
+    qi = jnp.concatenate([q[: K - d] for d in range(1, K)])
+    wj, vj, wi, vi = qj[:, :1], qj[:, 1:], qi[:, :1], qi[:, 1:]
+    return 2.0 * (wi * vj - wj * vi - jnp.cross(vj, vi))
+
+
+def _axis_ok(R):
+    """True if the pair motions of the K poses ``R`` rotate about >= 2 directions."""
+    return _axis_spread_ok(_pair_axes(R))
 
 
 # --------------------------------------------------------------------------- #
@@ -202,8 +229,7 @@ def _tsai(RA, tA, RB, tB):
     Pg, Pc = 2 * qa[:, 1:], 2 * qb[:, 1:]
     S = se3._hat(Pg + Pc)
     d = Pc - Pg
-    N = jnp.einsum("pba,pbc->ac", S, S)
-    b = jnp.einsum("pba,pb->a", S, d)
+    N, b = _gram(S, d)
     Pp = _solve3(N, b)
     P = 2 * Pp / jnp.sqrt(1 + jnp.sum(Pp * Pp))
     RX = _rot_from_mrp2(P)
@@ -220,7 +246,7 @@ def _park(RA, tA, RB, tB):
 def _horaud(RA, tA, RB, tB):
     qa, qb = se3._matrix_to_quat(RA), se3._matrix_to_quat(RB)
     D = _quat_mul_L(qa) - _quat_mul_R(qb)
-    S = jnp.einsum("pba,pbc->ac", D, D)
+    S = _gram(D)
     _, V = jnp.linalg.eigh(S)
     RX = se3._quat_to_matrix(V[:, 0])
     return RX, _translation_ls(RA, tA, tB, RX)
@@ -244,6 +270,23 @@ def _andreff(RA, tA, RB, tB):
     return se3._project_to_so3(R), x[9:]
 
 
+def _eigh2(Q):
+    """Eigen-decomposition of a symmetric 2x2 matrix in closed form (ascending), no LAPACK.
+
+    The top eigenvector is whichever of (b, mu1 - a) and (mu1 - c, b) is longer, the other
+    its perpendicular; a multiple of the identity gives the standard basis.
+    """
+    a, b, c = Q[0, 0], Q[0, 1], Q[1, 1]
+    m, r = 0.5 * (a + c), jnp.sqrt((0.5 * (a - c)) ** 2 + b * b)
+    mu1 = m + r
+    v1, v2 = jnp.stack([b, mu1 - a]), jnp.stack([mu1 - c, b])
+    n1, n2 = jnp.sum(v1 * v1), jnp.sum(v2 * v2)
+    v, n = jnp.where(n1 >= n2, v1, v2), jnp.maximum(n1, n2)
+    e1 = jnp.where(n > 0, v / jnp.sqrt(jnp.where(n > 0, n, 1.0)), jnp.array([1.0, 0.0], Q.dtype))
+    e0 = jnp.stack([-e1[1], e1[0]])
+    return jnp.stack([m - r, mu1]), jnp.stack([e0, e1], axis=-1)
+
+
 def _dual_quat(R, t):
     q = se3._matrix_to_quat(R)
     tq = jnp.concatenate([jnp.zeros_like(t[..., :1]), t], axis=-1)
@@ -261,18 +304,17 @@ def _daniilidis(RA, tA, RB, tB):
         return jnp.concatenate([(p - q)[..., 1:, None], se3._hat(p[..., 1:] + q[..., 1:])], -1)
 
     D, Dd = block(a, b), block(ad, bd)
-    Z = jnp.zeros_like(D)
-    M = jnp.concatenate(
-        [jnp.concatenate([D, Z], axis=-1), jnp.concatenate([Dd, D], axis=-1)], axis=-2
-    )
-    S = jnp.einsum("pba,pbc->ac", M, M)
+    # S = M^T M for M = [[D, 0], [Dd, D]], from the Gram matrix of [D | Dd].
+    G = _gram(jnp.concatenate([D, Dd], axis=-1))
+    A, B, C = G[:4, :4], G[:4, 4:], G[4:, 4:]  # D^T D, D^T Dd, Dd^T Dd
+    S = jnp.block([[A + C, B.T], [B, A]])
     _, V = jnp.linalg.eigh(S)
     v1, v2 = V[:, 0], V[:, 1]
     u = jnp.stack([v1[:4], v2[:4]])  # real parts
     w = jnp.stack([v1[4:], v2[4:]])  # dual parts
     Q = 0.5 * (u @ w.T + w @ u.T)  # lambda^T Q lambda = q . q'
     U = u @ u.T  # lambda^T U lambda = |q|^2
-    mu, E = jnp.linalg.eigh(Q)
+    mu, E = _eigh2(Q)
     lam = [
         jnp.sqrt(jnp.maximum(mu[1], 0.0)) * E[:, 0]
         + s * jnp.sqrt(jnp.maximum(-mu[0], 0.0)) * E[:, 1]
@@ -304,10 +346,26 @@ _AXXB = {
 # --------------------------------------------------------------------------- #
 
 
-def _normalise_rot(R):
+def _normalise_rot(R, iters=8):
+    """The rotation nearest to ``±R`` (``R`` a scaled, noisy rotation; the sign is free).
+
+    Newton's iteration for the orthogonal polar factor with determinant scaling (Higham,
+    "Computing the polar decomposition", 1986): X <- (g X + (g X)^-T) / 2, g = |det X|^-1/3,
+    with the 3x3 inverse by cofactors. From the det-normalised start it converges to
+    machine precision within 6 steps even for far-from-orthogonal input (measured against
+    the SVD projection on random 3x3 matrices, noise up to 3x the rotation), and runs ~8x
+    faster batched on CPU than ``jnp.linalg.svd``. A singular ``R`` gives non-finite output,
+    which the callers flag.
+    """
     det = se3._det3(R)
-    det = jnp.where(det == 0, 1.0, det)
-    return se3._project_to_so3(R * (jnp.sign(det) / jnp.abs(det) ** (1.0 / 3.0)))
+    X = R * (jnp.sign(det) / jnp.abs(det) ** (1.0 / 3.0))
+    for _ in range(iters):
+        c0, c1, c2 = X[:, 0], X[:, 1], X[:, 2]
+        cof = jnp.stack([jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)], axis=-1)
+        d = jnp.dot(c0, cof[:, 0])
+        g = jnp.abs(d) ** (-1.0 / 3.0)
+        X = 0.5 * (g * X + cof / (g * d))
+    return X
 
 
 def _rw_translation(RA, tA, RB, tB, RY, RZ):
@@ -328,14 +386,21 @@ def _rw_translation(RA, tA, RB, tB, RY, RZ):
 
 
 def _shah(RA, tA, RB, tB):
-    # R_A R_Y R_B^T = R_Z; column-major vec: kron(R_B, R_A) vec(R_Y) = vec(R_Z).
+    """Shah (2013): R_Y from the top singular vector of T = sum_k kron(R_B,k, R_A,k).
+
+    R_A R_Y R_B^T = R_Z; column-major vec: kron(R_B, R_A) vec(R_Y) = vec(R_Z), so vec(R_Y)
+    is T's top right singular vector (singular value K when noise-free) and
+    vec(R_Z) = T vec(R_Y) / K. Computed from ``eigh(T^T T)`` (~2x faster batched on CPU
+    than the SVD; the gap K^2 - s_2^2 keeps the top eigenvector well conditioned).
+    """
     K = RA.shape[0]
     T = jnp.einsum("kac,kbd->abcd", RB, RA).reshape(9, 9)
-    U, s, Vt = jnp.linalg.svd(T)
-    RY = _normalise_rot(Vt[0].reshape(3, 3).T)
-    RZ = _normalise_rot(_after(U[:, 0], RY).reshape(3, 3).T)
+    w, V = jnp.linalg.eigh(T.T @ T)  # ascending
+    v = V[:, -1]
+    RY = _normalise_rot(v.reshape(3, 3).T)
+    RZ = _normalise_rot((T @ v).reshape(3, 3).T)
     tY, tZ = _rw_translation(RA, tA, RB, tB, RY, RZ)
-    ok = s[1] < (1.0 - 1e-9) * K
+    ok = w[-2] < ((1.0 - 1e-9) * K) ** 2
     return RY, tY, RZ, tZ, ok
 
 
@@ -355,7 +420,7 @@ def _li(RA, tA, RB, tB):
     rhs = jnp.concatenate([jnp.zeros((K, 9), dt), -tA], axis=-1).reshape(K * 12)
     x = jnp.linalg.solve(A.T @ A + 1e-300 * jnp.eye(24, dtype=dt), A.T @ rhs)
     RY = _normalise_rot(x[:9].reshape(3, 3))
-    RZ = _normalise_rot(_after(x[9:18], RY).reshape(3, 3))
+    RZ = _normalise_rot(x[9:18].reshape(3, 3))
     return RY, x[18:21], RZ, x[21:24]
 
 
@@ -372,18 +437,17 @@ def _hand_eye_single(T_R_E, T_C_M, method):
         return eye, eye, jnp.array(False)
     ok_in = _rigid(T_R_E) & _rigid(T_C_M)
     T_R_E, T_C_M = _sanitize_T(T_R_E), _sanitize_T(T_C_M)
-    RA, tA = _rel(T_R_E)
-    RB, tB = _rel(T_C_M)
-    ok_A = _axis_ok(RA)
-    ok = ok_in & ok_A & _axis_ok(_after(RB, ok_A))
-    RA, tA, RB, tB = _after((RA, tA, RB, tB), ok)
+    ok_A = _axis_ok(T_R_E[:, :3, :3])
+    ok = ok_in & ok_A & _axis_ok(_after(T_C_M[:, :3, :3], ok_A))
+    T_R_E, T_C_M = _after((T_R_E, T_C_M), ok)
     if method in _AXXB:
+        RA, tA = _rel(T_R_E)
+        RB, tB = _rel(T_C_M)
         RX, tX = _AXXB[method](RA, tA, RB, tB)
         T_R_C = se3._make(RX, tX)
         T_C_R = se3._inverse(T_R_C)
         T_E_M = _chordal_mean(_rigid_mm(_rigid_mm(se3._inverse(T_R_E), T_R_C), T_C_M))
     else:
-        T_R_E, T_C_M = _after((T_R_E, T_C_M), ok)
         args = (T_C_M[:, :3, :3], T_C_M[:, :3, 3], T_R_E[:, :3, :3], T_R_E[:, :3, 3])
         if method == "shah":
             RY, tY, RZ, tZ, ok_s = _shah(*args)

@@ -299,6 +299,69 @@ def test_quaternion_sign_flips(data, results):
     _check_case("sign_flips", data, results)
 
 
+@pytest.mark.parametrize("use_jit", [False, True])
+def test_pair_axes_match_scipy(use_jit):
+    """The bilinear pair axes equal 2 q_xyz of R_j R_i^T (scipy) up to sign, pairs i < j in
+    the order of ``_rel``; the axis flag equals the flag computed from scipy's axes."""
+    rng = np.random.default_rng(7)
+    R = Rotation.random(K, random_state=rng).as_matrix()
+    f = jax.jit(he._pair_axes) if use_jit else he._pair_axes
+    with jax.enable_x64(True):
+        a = np.asarray(f(jnp.asarray(R)))
+        pairs = [(i, i + d) for d in range(1, K) for i in range(K - d)]
+        ref = np.stack([2 * Rotation.from_matrix(R[j] @ R[i].T).as_quat()[:3] for i, j in pairs])
+        chex.assert_shape(a, (K * (K - 1) // 2, 3))
+        np.testing.assert_allclose(np.abs(a), np.abs(ref), atol=1e-12)
+        np.testing.assert_allclose(np.sum(a * ref, -1) ** 2, np.sum(ref * ref, -1) ** 2, atol=1e-12)
+        assert bool(he._axis_ok(jnp.asarray(R))) == bool(he._axis_spread_ok(jnp.asarray(ref)))
+        # All rotations about one axis: flagged.
+        Rz = Rotation.from_rotvec(np.outer(rng.uniform(-2, 2, K), [0, 0, 1])).as_matrix()
+        assert not bool(he._axis_ok(jnp.asarray(Rz)))
+
+
+@pytest.mark.parametrize("use_jit", [False, True])
+def test_normalise_rot_is_the_svd_projection(use_jit):
+    """Newton's polar iteration gives the nearest rotation to ±M (numpy SVD projection of
+    the det-positive sign), for scaled near-rotations and for far-from-orthogonal M."""
+    rng = np.random.default_rng(3)
+    R = Rotation.random(200, random_state=rng).as_matrix()
+    scale = rng.uniform(-3, 3, (200, 1, 1))
+    M = scale * (R + rng.normal(size=R.shape) * rng.choice([0.0, 1e-3, 0.3, 1.0], (200, 1, 1)))
+    sign = np.sign(np.linalg.det(M))[:, None, None]
+    U, _, Vt = np.linalg.svd(M * sign)
+    ref = U @ Vt  # det(M * sign) > 0, so U V^T is already a rotation
+    f = jax.vmap(he._normalise_rot)
+    f = jax.jit(f) if use_jit else f
+    with jax.enable_x64(True):
+        out = np.asarray(f(jnp.asarray(M)))
+    chex.assert_tree_all_finite(out)
+    np.testing.assert_allclose(out, ref, atol=1e-10)
+    np.testing.assert_allclose(np.linalg.det(out), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("use_jit", [False, True])
+def test_eigh2_matches_numpy(use_jit):
+    """Closed-form symmetric 2x2 eigen-decomposition against numpy, incl. diagonal and
+    multiple-of-identity matrices."""
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(100, 2, 2))
+    Q = A + np.swapaxes(A, -1, -2)
+    Q[0] = np.diag([2.0, -1.0])
+    Q[1] = np.diag([-1.0, 2.0])
+    Q[2] = 3.0 * np.eye(2)
+    Q[3] = np.zeros((2, 2))
+    f = jax.vmap(he._eigh2)
+    f = jax.jit(f) if use_jit else f
+    with jax.enable_x64(True):
+        mu, E = (np.asarray(x) for x in f(jnp.asarray(Q)))
+    w, _ = np.linalg.eigh(Q)
+    np.testing.assert_allclose(mu, w, atol=1e-12)
+    np.testing.assert_allclose(Q @ E, E * mu[:, None, :], atol=1e-12)  # Q e_i = mu_i e_i
+    np.testing.assert_allclose(
+        np.swapaxes(E, -1, -2) @ E, np.tile(np.eye(2), (100, 1, 1)), atol=1e-12
+    )
+
+
 def test_two_poses():
     rng = np.random.default_rng(3)
     T_R_E, T_C_M, _, _ = _problem(rng)
