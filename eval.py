@@ -19,6 +19,16 @@ training keys and the estimator-tuning key. Every method starts from the same po
 Writes to --out (default <model>/eval): report.md and report.json (Tables I-III, and Table
 IV for the marker family), add_threshold.png, error_distributions.png, trajectory.png.
 Reports are written atomically. A thin CLI over squeeze_jax.report.
+
+    python eval.py --model models/marker --render            # estimates from rendered images
+    python eval.py --model models/marker --render --video 5  # + 5 episode videos
+
+``--render`` (marker models) replaces the jitted surrogate by the image pipeline of
+``squeeze_jax.render``: MuJoCo's offscreen renderer draws each camera view, cv2.aruco finds
+the marker and cv2.solvePnP (IPPE_SQUARE) estimates its pose. It evaluates the initial
+pose and the agent on the same held-out episodes (Table I rows) and on Table IV's
+calibrations, and writes <out>/rendered/report.md and report.json; ``--video N`` adds
+<out>/rendered/videos/episode_XXX.mp4 for the first N episodes.
 """
 
 from __future__ import annotations
@@ -83,6 +93,21 @@ def _parser():
         type=int,
         default=20,
         help="calibrations in Table IV (marker family; episodes = viewpoints x this)",
+    )
+    ap.add_argument(
+        "--render",
+        action="store_true",
+        help="marker models: estimate from rendered images (cv2.aruco + solvePnP) instead of "
+        "the surrogate; writes <out>/rendered/",
+    )
+    ap.add_argument(
+        "--video",
+        type=int,
+        nargs="?",
+        const=5,
+        default=0,
+        metavar="N",
+        help="with --render: write MP4 videos of the first N episodes (default 5)",
     )
     ap.add_argument("--ablation", choices=sorted(ABLATIONS), help="train and compare variants")
     ap.add_argument("--ablation-steps", type=int, default=20_000, help="env steps per ablation run")
@@ -163,6 +188,10 @@ def main(argv=None) -> int:
 
     if args.ablation:
         return _ablation(args, policy, out)
+    if args.video and not args.render:
+        ap.error("--video needs --render")
+    if args.render:
+        return _rendered(args, argv, policy, env, out)
 
     t0 = time.time()
     offset = E.VALIDATION_SEED_OFFSET if args.validation else E.EVAL_SEED_OFFSET
@@ -219,6 +248,89 @@ def main(argv=None) -> int:
     atomic_write_text(out / "report.md", md + "\n")
     print(_summary_lines(rep))
     print(f"wrote {out}/report.md, report.json and 3 figures in {meta['seconds']:.0f} s")
+    return 0
+
+
+def _rendered(args, argv, policy, env, out) -> int:
+    """--render: the agent and the initial pose with estimates from rendered images."""
+    import jax
+
+    from squeeze_jax import evaluation as E
+    from squeeze_jax import render
+    from squeeze_jax import report as R
+    from squeeze_jax.training import atomic_write_text
+
+    if env.config.estimator != "marker":
+        print(
+            f"eval.py: error: --render evaluates marker models (the rendered pipeline is the "
+            f"ArUco one); {args.model} uses {env.config.estimator!r}",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        render.gl_backend()
+    except render.RenderError as e:
+        print(f"eval.py: error: {e}", file=sys.stderr)
+        return 2
+    t0 = time.time()
+    offset = E.VALIDATION_SEED_OFFSET if args.validation else E.EVAL_SEED_OFFSET
+    eval_key = offset + args.seed
+    est = render.RenderedMarker(env.scene, strict=True)
+    rdir = out / "rendered"
+    rdir.mkdir(parents=True, exist_ok=True)
+
+    def agent(o, k):
+        return policy.act(o, k, True)
+
+    backend = est.renderer.backend
+    print(f"{args.model}: rendered marker pipeline ({backend}), "
+          f"{args.episodes} episodes, key {eval_key}", flush=True)  # fmt: skip
+    r = render.rollout(env, agent, jax.random.PRNGKey(eval_key), args.episodes, est,
+                       video_dir=rdir / "videos" if args.video else None,
+                       video_episodes=args.video)  # fmt: skip
+    rollouts = {"initial": r.initial, "agent": r}
+    meta = {
+        "model": str(args.model),
+        "estimator": "marker, rendered images",
+        "pipeline": "MuJoCo offscreen renderer + cv2.aruco + cv2.solvePnP (IPPE_SQUARE)",
+        "estimator_seed": env.config.estimator_seed,
+        "estimator_params": {"color_sigma": est.color_sigma},
+        "episodes": args.episodes,
+        "eval_seed": args.seed,
+        "eval_key": eval_key,
+        "validation": bool(args.validation),
+        "command": "python eval.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+        "train_command": _train_command(args.model),
+        "valid_initial": float(r.initial.est_valid.mean()),
+        "valid_final": float(r.final.est_valid.mean()),
+    }
+    rep = R.build_report(env, rollouts, meta, multi_pose_k=args.multi_pose)
+    if args.table4_calibrations:
+        n4 = args.viewpoints * args.table4_calibrations
+        k4 = jax.random.PRNGKey(eval_key + 500_000)  # Table IV's own held-out poses
+        r4 = render.rollout(env, agent, k4, n4, est)
+        rep["table4"] = R.table_iv(env, {"initial": r4.initial, "agent": r4}, args.viewpoints)
+        rep["table4"]["eval_key"] = eval_key + 500_000
+    est.close()
+    meta["seconds"] = time.time() - t0
+    atomic_write_text(rdir / "report.json", json.dumps(rep, indent=2))
+    md = R.to_markdown(rep, "Evaluation report (rendered images)", figures=False)
+    extra = [
+        "",
+        "## Rendered pipeline",
+        "",
+        f"Every estimate comes from a rendered 640x480 image ({backend} backend, "
+        f"colour noise σ {est.color_sigma}): cv2.aruco detection with sub-pixel corners, then "
+        "cv2.solvePnP with SOLVEPNP_IPPE_SQUARE. The agent was trained on the jitted "
+        "surrogate only. Valid estimates: "
+        f"{100 * meta['valid_initial']:.1f} % at the initial poses, "
+        f"{100 * meta['valid_final']:.1f} % at the final poses.",
+    ]
+    if args.video:
+        extra += ["", f"Videos of the first {args.video} episodes: `videos/episode_XXX.mp4`."]
+    atomic_write_text(rdir / "report.md", md + "\n".join(extra) + "\n")
+    print(_summary_lines(rep))
+    print(f"wrote {rdir}/report.md and report.json in {meta['seconds']:.0f} s")
     return 0
 
 

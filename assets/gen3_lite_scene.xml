@@ -31,6 +31,10 @@
     <texture name="grid" type="2d" builtin="checker" rgb1="0.55 0.45 0.35" rgb2="0.5 0.4 0.3"
              width="256" height="256"/>
     <material name="table" texture="grid" texrepeat="8 8" reflectance="0.05"/>
+    <!-- The ArUco image (DICT_4X4_50 id 1) is drawn into this texture with cv2.aruco when
+         squeeze_jax.render builds a renderer; the file ships no image. -->
+    <texture name="aruco" type="2d" builtin="flat" rgb1="1 1 1" width="480" height="480"/>
+    <material name="aruco" texture="aruco" specular="0" shininess="0"/>
   </asset>
 
   <worldbody>
@@ -42,10 +46,12 @@
          it looks along base +y. MuJoCo cameras look along their -z with +x right, +y up;
          relative to the Gazebo-style link that is xyaxes="0 -1 0 0 0 1", which in the base
          frame is xyaxes="1 0 0 0 0 1". Intrinsics: RealSense D435 colour at 640x480,
-         fx 614.0474, fy 614.0447, cx 320.4499, cy 244.8173 (principal point given as the
-         offset from the image centre). -->
+         fx 614.0474, fy 614.0447, cx 320.4499, cy 244.8173 (OpenCV convention: pixel
+         centres at integer coordinates, y down). MuJoCo's renderer puts the principal
+         point at (W/2 - 0.5 - px, H/2 - 0.5 - py) in that convention for principalpixel
+         (px, py) (measured: tests/test_render.py), hence px = -0.9499, py = -5.3173. -->
     <camera name="realsense" pos="0.3 -1.0 0.2" xyaxes="1 0 0 0 0 1" resolution="640 480"
-            focalpixel="614.0474 614.0447" principalpixel="0.4499 4.8173"
+            focalpixel="614.0474 614.0447" principalpixel="-0.9499 -5.3173"
             sensorsize="0.00384 0.00288"/>
     <geom name="camera_housing" type="box" pos="0.3 -1.0135 0.2" size="0.045 0.0125 0.0125"
           contype="0" conaffinity="0" group="2" rgba="0.2 0.2 0.22 1"/>
@@ -103,7 +109,12 @@
                   <body name="aruco_plate" pos="0 0 0.13" euler="0 0 1.5707963267948966">
                     <geom name="aruco_plate" type="box" pos="0 -0.05 0" euler="-1.5707963267948966 0 0"
                           size="0.1 0.1 0.001" contype="0" conaffinity="0" group="4"
-                          rgba="1 1 1 1"/>
+                          material="aruco"/>
+                    <!-- White backing behind the plate: the quiet zone ArUco detection needs
+                         around the marker's black border (2 cm each side). -->
+                    <geom name="aruco_backing" type="box" pos="0 -0.0485 0"
+                          euler="-1.5707963267948966 0 0" size="0.12 0.12 0.0005"
+                          contype="0" conaffinity="0" group="4" rgba="1 1 1 1"/>
                     <site name="marker" pos="0 -0.05 0" euler="-1.5707963267948966 0 0"
                           size="0.005"/>
                   </body>

@@ -201,13 +201,20 @@ def table_iv(env: Env, rollouts: dict, viewpoints: int = 20, methods=HAND_EYE_ME
         rows = {}
         for m in methods:
             T_C_R, _, ok = _hand_eye(T_R_E, T_C_M, method=m)
-            ok = ok & ok_est
+            ok = np.asarray(ok & ok_est)
             et, er = _pose_error(jnp.broadcast_to(sc.T_C_R, T_C_R.shape), T_C_R)
-            et, er = jnp.where(ok, et, jnp.inf), jnp.where(ok, er, jnp.inf)
+            # Statistics over the valid calibrations (a calibration with an undetected
+            # viewpoint or a degenerate motion set is not made); "valid" is their share.
+            et, er = np.asarray(et)[ok], np.asarray(er)[ok]
+            nan = {k: float("nan") for k in ("mean", "std", "median", "mad", "iqr_mean", "iqr_std")}
             rows[m] = {
-                "et_cm": {k: float(v) for k, v in _summary(et * _CM)._asdict().items()},
-                "er_deg": {k: float(v) for k, v in _summary(er * _DEG)._asdict().items()},
-                "valid": float(jnp.mean(ok)),
+                "et_cm": {k: float(v) for k, v in _summary(et * _CM)._asdict().items()}
+                if ok.any()
+                else nan,
+                "er_deg": {k: float(v) for k, v in _summary(er * _DEG)._asdict().items()}
+                if ok.any()
+                else nan,
+                "valid": float(ok.mean()),
             }
         out[name] = rows
     out["viewpoints"] = viewpoints
@@ -262,21 +269,35 @@ def _paper_row(family, method, target):
     )
 
 
-def to_markdown(rep: dict) -> str:
+_METHOD_TEXT = {
+    "agent": "the trained agent (argmax actions)",
+    "agent_sampled": "the agent with sampled actions",
+    "random": "a random policy over all 13 actions (same stop rule)",
+    "oracle": "a greedy oracle that sees the ground truth and moves to the neighbour of "
+    "lowest true ADD (a bound no real system reaches)",
+    "oracle_hand_eye": "the same oracle greedy on the true hand-eye εt",
+    "model_based": "a training-free model-based baseline that moves to the neighbour of "
+    "smallest predicted PnP covariance",
+}
+
+
+def to_markdown(rep: dict, title: str = "Evaluation report", figures: bool = True) -> str:
+    """report.md from ``build_report``'s dict; ``figures`` links the three plots."""
     meta, methods = rep["meta"], rep["methods"]
     fam = meta["estimator"]
+    paper_name = PAPER_NAMES.get(fam)
+    head = f"# {title}: {meta['model']} ({fam}" + (
+        f", paper analogue {paper_name})" if paper_name else ")"
+    )
+    ran = [_METHOD_TEXT[m] for m in methods if m in _METHOD_TEXT]
     lines = [
-        f"# Evaluation report: {meta['model']} ({fam}, paper analogue {PAPER_NAMES.get(fam, fam)})",
+        head,
         "",
         f"{meta['episodes']} held-out episodes, evaluation key PRNGKey({meta['eval_key']}), "
         f"estimator seed {meta['estimator_seed']}. Produced by `{meta['command']}` "
         f"in {meta['seconds']:.0f} s.",
         "",
-        "Methods: the initial pose alone; the trained agent (argmax and sampled actions); a "
-        "random policy over all 13 actions (same stop rule); two greedy oracles that see the "
-        "ground truth and move to the neighbour of lowest true ADD, or of lowest true "
-        "hand-eye εt (bounds no real system reaches); a training-free model-based baseline "
-        "that moves to the neighbour of smallest predicted PnP covariance.",
+        "Methods: the initial pose alone; " + "; ".join(ran) + ".",
         "",
     ]
     for target, title in (
@@ -373,25 +394,40 @@ def to_markdown(rep: dict) -> str:
             "| agent εr mean±std ° | paper εt mean initial → ours cm |",
             "|---|---|---|---|---|---|",
         ]
+        n4 = t4["calibrations"]
+
+        def share(row):
+            k = round(row["valid"] * n4)
+            return "" if k == n4 else f" ({k}/{n4} valid)"
+
         for m in t4["initial"]:
             a, b = t4["initial"][m], t4["agent"][m]
             p = PAPER["table4"].get(m)
             ptxt = f"{p[0][0]:.3f} → {p[1][0]:.3f}" if p else ""
             lines.append(
-                f"| {m} | {_ms(a['et_cm'], 'mean', 'std')} | {_ms(a['er_deg'], 'mean', 'std')} | "
-                f"{_ms(b['et_cm'], 'mean', 'std')} | {_ms(b['er_deg'], 'mean', 'std')} | {ptxt} |"
+                f"| {m} | {_ms(a['et_cm'], 'mean', 'std')}{share(a)} | "
+                f"{_ms(a['er_deg'], 'mean', 'std')} | "
+                f"{_ms(b['et_cm'], 'mean', 'std')}{share(b)} | {_ms(b['er_deg'], 'mean', 'std')} "
+                f"| {ptxt} |"
             )
-        lines.append("")
-    lines += [
-        "## Figures",
-        "",
-        "![ADD-threshold curves](add_threshold.png)",
-        "",
-        "![error distributions](error_distributions.png)",
-        "",
-        "![example trajectory](trajectory.png)",
-        "",
-    ]
+        lines += [
+            "",
+            "Statistics are over the valid calibrations; a calibration is invalid when an "
+            "estimate at one of its viewpoints is invalid (marker not detected) or its "
+            "motion set is degenerate.",
+            "",
+        ]
+    if figures:
+        lines += [
+            "## Figures",
+            "",
+            "![ADD-threshold curves](add_threshold.png)",
+            "",
+            "![error distributions](error_distributions.png)",
+            "",
+            "![example trajectory](trajectory.png)",
+            "",
+        ]
     return "\n".join(lines)
 
 

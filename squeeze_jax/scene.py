@@ -323,11 +323,14 @@ def load_scene(
         f = 0.5 * H / np.tan(np.deg2rad(m.cam_fovy[cam_id]) / 2)
         K = np.array([[f, 0, W / 2], [0, f, H / 2], [0, 0, 1.0]])
     else:
+        # MuJoCo's principal offset (px, py) puts the principal point at
+        # (W/2 - 0.5 - px, H/2 - 0.5 - py) in OpenCV's pixel convention (integer pixel
+        # centres, y down), as its renderer draws it (checked in tests/test_render.py).
         fx_l, fy_l, px_l, py_l = m.cam_intrinsic[cam_id]
         K = np.array(
             [
-                [fx_l * W / sx, 0, W / 2 + px_l * W / sx],
-                [0, fy_l * H / sy, H / 2 + py_l * H / sy],
+                [fx_l * W / sx, 0, W / 2 - 0.5 - px_l * W / sx],
+                [0, fy_l * H / sy, H / 2 - 0.5 - py_l * H / sy],
                 [0, 0, 1.0],
             ]
         )

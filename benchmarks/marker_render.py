@@ -1,0 +1,144 @@
+"""The rendered ArUco pipeline: its match to the jitted marker surrogate, and render speed.
+
+    python benchmarks/marker_render.py compare --out docs/figures   # 1000 poses, ~2 min
+    python benchmarks/marker_render.py speed                        # 100 frames at 640x480
+
+``compare`` renders ``--poses`` initial poses (key PRNGKey(3_000_017), used for nothing
+else), runs cv2.aruco + IPPE_SQUARE on each frame, and estimates the same poses with the
+jitted ``marker`` surrogate: medians, IQRs, Spearman rank correlation of the per-pose
+end-effector errors, corner statistics, and a scatter plot (``marker_render_vs_surrogate.png``).
+
+``speed`` times 100 frames (RGB + depth) with ``squeeze_jax.render.Renderer`` and, side by
+side, with the stock ``mujoco.Renderer`` at its defaults (shadows and reflections on), the
+renderer a user would otherwise reach for; it prints the ratio, and the time of the whole
+estimate (render + noise + detection + PnP) per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+# The stock mujoco.Renderer reads MUJOCO_GL when mujoco is first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+import squeeze_jax as sj  # noqa: E402
+from squeeze_jax import render  # noqa: E402
+
+
+def compare(args) -> None:
+    scene = sj.load_scene()
+    t0 = time.perf_counter()
+    from squeeze_jax import estimators
+
+    params = estimators.PAPER_LEVEL_MARKER if args.paper_level else {}
+    if params:
+        print(f"surrogate with PAPER_LEVEL_MARKER {params}")
+    est = estimators.make("marker", **params)
+    c = render.compare_surrogate(scene, args.poses, estimator=est, draws=args.draws)
+    b = c["both"]
+    print(f"{c['n']} initial poses (key PRNGKey(3000017)); valid: render "
+          f"{c['valid_render']:.3f}, surrogate {c['valid_surrogate']:.3f}; "
+          f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
+    print(
+        "| end-effector error | rendered median (IQR) | surrogate median (IQR) | "
+        "surrogate / rendered | Spearman ρ (one draw) | ρ (surrogate mean of draws) |"
+    )
+    print("|---|---|---|---|---|---|")
+    for k, scale, unit in (("et", 100.0, "cm"), ("er", 180 / np.pi, "°")):
+        mr, ms = c[f"{k}_median_render"] * scale, c[f"{k}_median_surrogate"] * scale
+        print(
+            f"| {'εt' if k == 'et' else 'εr'} {unit} | "
+            f"{mr:.4f} ({c[f'{k}_iqr_render'] * scale:.4f}) | "
+            f"{ms:.4f} ({c[f'{k}_iqr_surrogate'] * scale:.4f}) | {ms / mr:.2f} | "
+            f"{c[f'{k}_spearman']:.3f} | {c[f'{k}_spearman_expected']:.3f} |"
+        )
+    print(f"corner error rms per axis: rendered {c['corner_rms_render_px']:.3f} px "
+          f"(mean {np.round(c['corner_bias_render_px'], 3).tolist()} px), surrogate "
+          f"{c.get('corner_rms_surrogate_px', float('nan')):.3f} px; "
+          f"{int(b.sum())} poses valid in both")  # fmt: skip
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        render.plot_comparison(c, out / "marker_render_vs_surrogate.png")
+        summary = {k: v for k, v in c.items() if not isinstance(v, np.ndarray)}
+        summary["corner_bias_render_px"] = np.asarray(c["corner_bias_render_px"]).tolist()
+        tmp = out / ".marker_render_vs_surrogate.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=2))
+        os.replace(tmp, out / "marker_render_vs_surrogate.json")
+        print(f"wrote {out / 'marker_render_vs_surrogate.png'} and .json")
+
+
+def speed(args) -> None:
+    import mujoco
+
+    scene = sj.load_scene()
+    s = sj.sample_initial(scene, jax.random.PRNGKey(0), 20)
+    qs = np.asarray(s.q)
+    n = args.frames
+    r = render.Renderer(scene)
+    r.render(qs[0])  # warm up
+    t = time.perf_counter()
+    for i in range(n):
+        r.render(qs[i % len(qs)], depth=True)
+    ours = time.perf_counter() - t
+    t = time.perf_counter()
+    keys = jax.random.split(jax.random.PRNGKey(1), n)
+    for i in range(n):
+        f = r.render(qs[i % len(qs)], keys[i], depth=False)
+        render.marker_from_image(f.rgb, scene.K)
+    pipeline = time.perf_counter() - t
+    r.close()
+    m = scene.mj_model
+    d = mujoco.MjData(m)
+    stock = mujoco.Renderer(m, 480, 640)
+    stock.update_scene(d, camera="realsense")
+    stock.render()
+    t = time.perf_counter()
+    for i in range(n):
+        d.qpos[:6] = qs[i % len(qs)]
+        mujoco.mj_kinematics(m, d)
+        stock.update_scene(d, camera="realsense")
+        stock.render()
+        stock.enable_depth_rendering()
+        stock.render()
+        stock.disable_depth_rendering()
+    base = time.perf_counter() - t
+    stock.close()
+    print(f"{n} frames at 640x480, RGB + depth, backend {r.backend}:")
+    print("| renderer | s per 100 frames | frames/s |")
+    print("|---|---|---|")
+    print(f"| squeeze_jax.render.Renderer (no shadows/reflections, 4x MSAA) | "
+          f"{ours / n * 100:.2f} | {n / ours:.1f} |")  # fmt: skip
+    print(f"| mujoco.Renderer defaults (shadows, reflections; RGB and depth passes) | "
+          f"{base / n * 100:.2f} | {n / base:.1f} |")  # fmt: skip
+    print(f"ratio: ours is {base / ours:.1f}x faster; the whole estimate (render RGB + noise + "
+          f"cv2.aruco + solvePnP) takes {pipeline / n * 1000:.0f} ms per frame")  # fmt: skip
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("compare", help="rendered pipeline vs jitted surrogate")
+    c.add_argument("--poses", type=int, default=1000)
+    c.add_argument("--draws", type=int, default=16, help="surrogate draws per pose")
+    c.add_argument("--out", help="write the scatter plot and a JSON summary here")
+    c.add_argument(
+        "--paper-level",
+        action="store_true",
+        help="compare the earlier paper-matched surrogate (estimators.PAPER_LEVEL_MARKER)",
+    )
+    sp = sub.add_parser("speed", help="frames per second")
+    sp.add_argument("--frames", type=int, default=100)
+    args = ap.parse_args(argv)
+    {"compare": compare, "speed": speed}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    main()
