@@ -216,18 +216,8 @@ def main(argv=None) -> int:
         t = time.time()
         rollouts.update(R.evaluate(env, {m: builders[m]}, key, args.episodes))
         print(f"  {m:14s} {time.time() - t:6.1f} s", flush=True)
-    meta = {
-        "model": str(args.model),
-        "estimator": env_cfg.estimator,
-        "estimator_seed": env_cfg.estimator_seed,
-        "estimator_params": dict(env_cfg.estimator_params),
-        "episodes": args.episodes,
-        "eval_seed": args.seed,
-        "eval_key": eval_key,
-        "validation": bool(args.validation),
-        "command": "python eval.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
-        "train_command": _train_command(args.model),
-    }
+    meta = _meta(args, argv, eval_key, env_cfg.estimator, env_cfg.estimator_seed,
+                 dict(env_cfg.estimator_params))  # fmt: skip
     rep = R.build_report(env, rollouts, meta, multi_pose_k=args.multi_pose)
     if env_cfg.estimator == "marker" and "agent" in methods and args.table4_calibrations:
         t = time.time()
@@ -289,21 +279,13 @@ def _rendered(args, argv, policy, env, out) -> int:
                        video_dir=rdir / "videos" if args.video else None,
                        video_episodes=args.video)  # fmt: skip
     rollouts = {"initial": r.initial, "agent": r}
-    meta = {
-        "model": str(args.model),
-        "estimator": "marker, rendered images",
-        "pipeline": "MuJoCo offscreen renderer + cv2.aruco + cv2.solvePnP (IPPE_SQUARE)",
-        "estimator_seed": env.config.estimator_seed,
-        "estimator_params": {"color_sigma": est.color_sigma},
-        "episodes": args.episodes,
-        "eval_seed": args.seed,
-        "eval_key": eval_key,
-        "validation": bool(args.validation),
-        "command": "python eval.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
-        "train_command": _train_command(args.model),
-        "valid_initial": float(r.initial.est_valid.mean()),
-        "valid_final": float(r.final.est_valid.mean()),
-    }
+    meta = _meta(args, argv, eval_key, "marker, rendered images", env.config.estimator_seed,
+                 {"color_sigma": est.color_sigma})  # fmt: skip
+    meta.update(
+        pipeline="MuJoCo offscreen renderer + cv2.aruco + cv2.solvePnP (IPPE_SQUARE)",
+        valid_initial=float(r.initial.est_valid.mean()),
+        valid_final=float(r.final.est_valid.mean()),
+    )
     rep = R.build_report(env, rollouts, meta, multi_pose_k=args.multi_pose)
     if args.table4_calibrations:
         n4 = args.viewpoints * args.table4_calibrations
@@ -332,6 +314,22 @@ def _rendered(args, argv, policy, env, out) -> int:
     print(_summary_lines(rep))
     print(f"wrote {rdir}/report.md and report.json in {meta['seconds']:.0f} s")
     return 0
+
+
+def _meta(args, argv, eval_key, estimator, estimator_seed, estimator_params) -> dict:
+    """report.json's "meta": what was evaluated, with which keys and commands."""
+    return {
+        "model": str(args.model),
+        "estimator": estimator,
+        "estimator_seed": estimator_seed,
+        "estimator_params": estimator_params,
+        "episodes": args.episodes,
+        "eval_seed": args.seed,
+        "eval_key": eval_key,
+        "validation": bool(args.validation),
+        "command": "python eval.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:])),
+        "train_command": _train_command(args.model),
+    }
 
 
 def _train_command(model: Path):
