@@ -42,6 +42,7 @@ __all__ = [
     "DepthParams",
     "ZeroShotParams",
     "MarkerParams",
+    "PAPER_LEVEL_MARKER",
     "FAMILIES",
     "make",
     "marker_corners",
@@ -98,21 +99,42 @@ class ZeroShotParams:
 
 @dataclasses.dataclass(frozen=True)
 class MarkerParams:
-    """ArUco DICT_4X4_50 id 1, 20 cm, corner detection + IPPE_SQUARE."""
+    """ArUco DICT_4X4_50 id 1, 20 cm, corner detection + IPPE_SQUARE.
+
+    The defaults follow the rendered pipeline (``squeeze_jax.render``: MuJoCo's renderer,
+    cv2.aruco with sub-pixel refinement, 1000 initial poses, docs/rendering.md): its corners
+    show no inward bias and its end-effector errors are matched in median by
+    sigma_px + blur_px = 0.115 px of independent corner noise. The rendered camera is an
+    ideal pinhole and the plate sits exactly where the MJCF puts it, so the distortion
+    field and the mounting error are off; ``PAPER_LEVEL_MARKER`` restores the earlier
+    setting that matched the paper's Gazebo errors (0.689 cm / 0.892° median).
+    """
 
     side_m: float = 0.2
-    sigma_px: float = 0.22  # corner noise std, fronto-parallel
+    sigma_px: float = 0.10  # corner noise std, fronto-parallel
     foreshortening_gain: float = 1.0  # noise *= 1 + gain (1/cos - 1)
-    blur_px: float = 0.1  # extra isotropic noise std
-    shrink_px: float = 0.7  # corners detected this far inside the true quad (blur, threshold)
-    distortion_px: float = 0.3  # rms of the residual lens distortion field over the image
+    blur_px: float = 0.015  # extra isotropic noise std
+    shrink_px: float = 0.0  # corners detected this far inside the true quad (blur, threshold)
+    distortion_px: float = 0.0  # rms of the residual lens distortion field over the image
     distortion_length: float = 0.3  # its correlation length, in image widths
-    mount_error_m: float = 0.001  # rms of the plate's mounting error per axis
-    mount_error_deg: float = 0.2
+    mount_error_m: float = 0.0  # rms of the plate's mounting error per axis
+    mount_error_deg: float = 0.0
     max_view_deg: float = 80.0  # beyond this the marker is not detected
     margin_px: float = 2.0
     pnp_iters: int = 10
     max_rms_px: float = 3.0
+
+
+# The marker setting that matched the paper's Gazebo error levels before the rendered
+# pipeline existed: estimators.make("marker", **PAPER_LEVEL_MARKER).
+PAPER_LEVEL_MARKER = {
+    "sigma_px": 0.22,
+    "blur_px": 0.1,
+    "shrink_px": 0.7,
+    "distortion_px": 0.3,
+    "mount_error_m": 0.001,
+    "mount_error_deg": 0.2,
+}
 
 
 FAMILIES = {

@@ -62,6 +62,13 @@ def test_same_seed_and_key_reproduce_bit_for_bit_and_seed_changes_the_field(
     T2, _ = compiled(name)(k, poses.q)
     np.testing.assert_array_equal(np.asarray(T1), np.asarray(T2))
     T3, _ = compiled(name, seed=1)(k, poses.q)
+    if name == "marker":
+        # The default marker rig is ideal (no distortion field, no mounting error, as the
+        # rendered pipeline): the seed has nothing to pick. With them on, it does.
+        np.testing.assert_array_equal(np.asarray(T1), np.asarray(T3))
+        p = estimators.PAPER_LEVEL_MARKER
+        T1 = estimators.make("marker", seed=0, **p)(k, scene, poses.q)[0]
+        T3 = estimators.make("marker", seed=1, **p)(k, scene, poses.q)[0]
     assert not np.allclose(np.asarray(T1), np.asarray(T3), atol=1e-6)
 
 
