@@ -179,6 +179,9 @@ class Env:
     obs_dim: int
     num_actions: int = NUM_ACTIONS
     move: Callable | None = None  # (state, action) -> Move; kinematics only, no image
+    # (T_R_E, T_C_E_hat, valid) -> the reward's ADD (m; +inf if invalid), for estimates
+    # taken outside the env (e.g. from rendered images)
+    reward_add: Callable | None = None
 
 
 def continuous_rpy(R, ref):
@@ -250,13 +253,15 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         X_R = workspace_R if cfg.reward_points == "workspace" else jnp.zeros((1, 3), dtype)
         return se3._transform_points(se3._inverse(T_R_E), X_R)
 
+    def reward_add(T_R_E, T_hat, ok):
+        T_true = scene.T_C_R @ T_R_E
+        return jnp.where(ok, _add(_reward_points_E(T_R_E), T_true, T_hat), jnp.inf)
+
     def _estimate(key, q, T_R_E):
         T_hat, ok = estimate(key, scene, q)
-        T_true = scene.T_C_R @ T_R_E
         ok = ok & jnp.all(jnp.isfinite(T_hat))
         T_hat = jnp.where(ok, T_hat, jnp.eye(4, dtype=dtype))  # finite placeholder
-        add = jnp.where(ok, _add(_reward_points_E(T_R_E), T_true, T_hat), jnp.inf)
-        return T_hat, ok, add
+        return T_hat, ok, reward_add(T_R_E, T_hat, ok)
 
     def reset(key):
         def cond(c):
@@ -344,4 +349,7 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         return new, observe(new), r, terminated | truncated, info
 
     obs_dim = 13 if cfg.include_step else 12
-    return Env(cfg, scene, estimate, step_t, step_r, reset, step, observe, obs_dim, move=move)
+    return Env(
+        cfg, scene, estimate, step_t, step_r, reset, step, observe, obs_dim, move=move,
+        reward_add=reward_add,
+    )  # fmt: skip

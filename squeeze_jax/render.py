@@ -524,18 +524,6 @@ def true_marker_corners_px(scene: Scene, q) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(uv).reshape(q.shape[:-1] + (4, 2)), np.asarray(cos_view)
 
 
-def corner_errors(scene: Scene, q, corners) -> dict:
-    """Detected-minus-true corner offsets split into the inward (shrink) component and the
-    rest: ``inward`` (..., 4) px (positive: towards the quad's centre), ``other`` (..., 4, 2)
-    px, ``cos_view`` (...,)."""
-    uv, cos_view = true_marker_corners_px(scene, q)
-    centre = uv.mean(-2, keepdims=True)
-    u = (centre - uv) / np.linalg.norm(centre - uv, axis=-1, keepdims=True)
-    d = np.asarray(corners) - uv
-    inward = np.sum(d * u, -1)
-    return {"inward": inward, "other": d - inward[..., None] * u, "cos_view": cos_view}
-
-
 def spearman(x, y) -> float:
     """Spearman's rank correlation of two 1-D samples (average ranks for ties)."""
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
@@ -604,8 +592,9 @@ def compare_surrogate(
     f = jax.jit(lambda k, qq: est(k, scene, qq))
     qj = jax.numpy.asarray(q)
     T_s, v_s = (np.asarray(x) for x in f(k_sur, qj))
-    T_d = np.stack([np.asarray(f(k, qj)[0]) for k in jax.random.split(k_sur, draws)])
-    v_d = np.stack([np.asarray(f(k, qj)[1]) for k in jax.random.split(k_sur, draws)])
+    draws_out = [f(k, qj) for k in jax.random.split(k_sur, draws)]
+    T_d = np.stack([np.asarray(T) for T, _ in draws_out])
+    v_d = np.stack([np.asarray(v) for _, v in draws_out])
     et_r, er_r = _pose_errors(T_r, T_true)
     et_s, er_s = _pose_errors(T_s, T_true)
     et_d, er_d = _pose_errors(T_d, T_true[None])
@@ -712,7 +701,8 @@ def rollout(
     with that key); the estimate there and after every move comes from ``estimator``
     (``RenderedMarker``) instead of the surrogate. ``act(obs, key) -> action`` is vmapped
     and jitted; moves use ``env.move`` (IK and validity, jitted). Returns an
-    ``evaluation.Rollout`` whose states hold the rendered estimates, so the report code
+    ``evaluation.Rollout`` whose states hold the rendered estimates (and ``add_0`` / ``add_n``
+    the reward's ADD of them, ``env.reward_add``), so the report code
     applies unchanged. With ``video_dir``, the first ``video_episodes`` episodes are
     written as ``episode_XXX.mp4`` (overlays: detected corners, true axes thin, estimated
     axes thick, the action and the single-pose hand-eye error).
@@ -722,7 +712,6 @@ def rollout(
     from squeeze_jax.calibration import _calibrate
     from squeeze_jax.env import STOP
     from squeeze_jax.evaluation import Rollout
-    from squeeze_jax.metrics import _add
     from squeeze_jax.report import ACTION_NAMES
 
     if estimator.scene is not env.scene:
@@ -755,7 +744,7 @@ def rollout(
         T = np.asarray(_calibrate(jnp.asarray(T_hat), jnp.asarray(T_R_E)))
         return float(np.linalg.norm(T[:3, 3] - T_C_R[:3, 3]) * 100)
 
-    def estimate(k, qs, idx, step, actions):
+    def estimate(k, qs, T_R_Es, idx, step, actions):
         """Rendered estimates for episodes ``idx``; writes their video frames."""
         keys = jax.random.split(k, episodes)
         T = np.tile(np.eye(4), (len(idx), 1, 1))
@@ -765,7 +754,7 @@ def rollout(
             ok[j] = det.valid
             T[j] = det.T_C_A @ estimator.T_A_E if det.valid else np.eye(4)
             if e in writers and frame is not None:
-                T_R_E = np.asarray(state_T_R_E[e], np.float64)
+                T_R_E = np.asarray(T_R_Es[e], np.float64)
                 a = actions[e] if actions is not None else None
                 he = he_error_cm(T[j], T_R_E) if det.valid else float("nan")
                 lines = [
@@ -777,10 +766,7 @@ def rollout(
                 writers[e].write(img)
         return T, ok
 
-    def points_add(T_hat, ok, T_R_E):
-        T_true = jnp.asarray(T_C_R, T_R_E.dtype) @ T_R_E
-        add = jax.vmap(lambda Tt, Th: _add(scene.points_E, Tt, Th))(T_true, T_hat)
-        return jnp.where(ok, add, jnp.inf)
+    reward_add = jax.jit(jax.vmap(env.reward_add))
 
     def with_estimates(st, idx, T, ok):
         T_all = np.array(st.T_C_E_hat, np.float64)
@@ -791,12 +777,11 @@ def rollout(
         return T_j, ok_j
 
     qs = np.asarray(state.q, np.float64)
-    state_T_R_E = np.asarray(state.T_R_E)
     all_idx = np.arange(episodes)
     k_run, k0 = jax.random.split(k_run)
-    T0, ok0 = estimate(k0, qs, all_idx, 0, None)
+    T0, ok0 = estimate(k0, qs, np.asarray(state.T_R_E), all_idx, 0, None)
     T_j, ok_j = with_estimates(state, all_idx, T0, ok0)
-    add0 = points_add(T_j, ok_j, state.T_R_E)
+    add0 = reward_add(state.T_R_E, T_j, ok_j)
     state = state.replace(T_C_E_hat=T_j, est_valid=ok_j, add_0=add0, add_n=add0)
     initial = state
     obs = observe(state)
@@ -828,12 +813,12 @@ def rollout(
             pose6_cmd=jnp.where(moved[:, None], mv.pose6_cmd, state.pose6_cmd),
             n=jnp.where(active, state.n + 1, state.n).astype(state.n.dtype),
         )
-        state_T_R_E = np.asarray(state.T_R_E)
         idx = np.flatnonzero(moved)
         if len(idx):
-            T, ok = estimate(k_img, q_new, idx, n + 1, a)
+            T, ok = estimate(k_img, q_new, np.asarray(state.T_R_E), idx, n + 1, a)
             T_j, ok_j = with_estimates(state, idx, T, ok)
-            add_n = jnp.where(jnp.asarray(moved), points_add(T_j, ok_j, state.T_R_E), state.add_n)
+            add = reward_add(state.T_R_E, T_j, ok_j)
+            add_n = jnp.where(jnp.asarray(moved), add, state.add_n)
             state = state.replace(T_C_E_hat=T_j, est_valid=ok_j, add_n=add_n)
         obs = observe(state)
         done = done | (a == STOP) | (np.asarray(state.n) >= env.config.max_steps)

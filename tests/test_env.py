@@ -52,6 +52,10 @@ def test_reset_and_observation(env, fns):
     np.testing.assert_allclose(
         state.add_0, sj.add(env.scene.points_E, T_true, state.T_C_E_hat), rtol=1e-5
     )
+    # env.reward_add (for estimates taken outside the env) is the same ADD; invalid -> inf.
+    ra = jax.vmap(env.reward_add)
+    np.testing.assert_allclose(ra(state.T_R_E, state.T_C_E_hat, state.est_valid), state.add_0)
+    assert bool(jnp.all(jnp.isinf(ra(state.T_R_E, state.T_C_E_hat, ~state.est_valid))))
 
 
 def test_each_action_moves_the_commanded_pose_by_one_step(env, fns):
