@@ -216,8 +216,14 @@ def main(argv=None) -> int:
         t = time.time()
         rollouts.update(R.evaluate(env, {m: builders[m]}, key, args.episodes))
         print(f"  {m:14s} {time.time() - t:6.1f} s", flush=True)
-    meta = _meta(args, argv, eval_key, env_cfg.estimator, env_cfg.estimator_seed,
-                 dict(env_cfg.estimator_params))  # fmt: skip
+    meta = _meta(
+        args,
+        argv,
+        eval_key,
+        env_cfg.estimator,
+        env_cfg.estimator_seed,
+        dict(env_cfg.estimator_params),
+    )
     rep = R.build_report(env, rollouts, meta, multi_pose_k=args.multi_pose)
     if env_cfg.estimator == "marker" and "agent" in methods and args.table4_calibrations:
         t = time.time()
@@ -273,14 +279,29 @@ def _rendered(args, argv, policy, env, out) -> int:
         return policy.act(o, k, True)
 
     backend = est.renderer.backend
-    print(f"{args.model}: rendered marker pipeline ({backend}), "
-          f"{args.episodes} episodes, key {eval_key}", flush=True)  # fmt: skip
-    r = render.rollout(env, agent, jax.random.PRNGKey(eval_key), args.episodes, est,
-                       video_dir=rdir / "videos" if args.video else None,
-                       video_episodes=args.video)  # fmt: skip
+    print(
+        f"{args.model}: rendered marker pipeline ({backend}), "
+        f"{args.episodes} episodes, key {eval_key}",
+        flush=True,
+    )
+    r = render.rollout(
+        env,
+        agent,
+        jax.random.PRNGKey(eval_key),
+        args.episodes,
+        est,
+        video_dir=rdir / "videos" if args.video else None,
+        video_episodes=args.video,
+    )
     rollouts = {"initial": r.initial, "agent": r}
-    meta = _meta(args, argv, eval_key, "marker, rendered images", env.config.estimator_seed,
-                 {"color_sigma": est.color_sigma})  # fmt: skip
+    meta = _meta(
+        args,
+        argv,
+        eval_key,
+        "marker, rendered images",
+        env.config.estimator_seed,
+        {"color_sigma": est.color_sigma},
+    )
     meta.update(
         pipeline="MuJoCo offscreen renderer + cv2.aruco + cv2.solvePnP (IPPE_SQUARE)",
         valid_initial=float(r.initial.est_valid.mean()),

@@ -43,9 +43,11 @@ def compare(args) -> None:
     est = estimators.make("marker", **params)
     c = render.compare_surrogate(scene, args.poses, estimator=est, draws=args.draws)
     b = c["both"]
-    print(f"{c['n']} initial poses (key PRNGKey(3000017)); valid: render "
-          f"{c['valid_render']:.3f}, surrogate {c['valid_surrogate']:.3f}; "
-          f"{time.perf_counter() - t0:.0f} s")  # fmt: skip
+    print(
+        f"{c['n']} initial poses (key PRNGKey(3000017)); valid: render "
+        f"{c['valid_render']:.3f}, surrogate {c['valid_surrogate']:.3f}; "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
     print(
         "| end-effector error | rendered median (IQR) | surrogate median (IQR) | "
         "surrogate / rendered | Spearman ρ (one draw) | ρ (surrogate mean of draws) |"
@@ -59,10 +61,12 @@ def compare(args) -> None:
             f"{ms:.4f} ({c[f'{k}_iqr_surrogate'] * scale:.4f}) | {ms / mr:.2f} | "
             f"{c[f'{k}_spearman']:.3f} | {c[f'{k}_spearman_expected']:.3f} |"
         )
-    print(f"corner error rms per axis: rendered {c['corner_rms_render_px']:.3f} px "
-          f"(mean {np.round(c['corner_bias_render_px'], 3).tolist()} px), surrogate "
-          f"{c.get('corner_rms_surrogate_px', float('nan')):.3f} px; "
-          f"{int(b.sum())} poses valid in both")  # fmt: skip
+    print(
+        f"corner error rms per axis: rendered {c['corner_rms_render_px']:.3f} px "
+        f"(mean {np.round(c['corner_bias_render_px'], 3).tolist()} px), surrogate "
+        f"{c.get('corner_rms_surrogate_px', float('nan')):.3f} px; "
+        f"{int(b.sum())} poses valid in both"
+    )
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -114,12 +118,18 @@ def speed(args) -> None:
     print(f"{n} frames at 640x480, RGB + depth, backend {r.backend}:")
     print("| renderer | s per 100 frames | frames/s |")
     print("|---|---|---|")
-    print(f"| squeeze_jax.render.Renderer (no shadows/reflections, 4x MSAA) | "
-          f"{ours / n * 100:.2f} | {n / ours:.1f} |")  # fmt: skip
-    print(f"| mujoco.Renderer defaults (shadows, reflections; RGB and depth passes) | "
-          f"{base / n * 100:.2f} | {n / base:.1f} |")  # fmt: skip
-    print(f"ratio: ours is {base / ours:.1f}x faster; the whole estimate (render RGB + noise + "
-          f"cv2.aruco + solvePnP) takes {pipeline / n * 1000:.0f} ms per frame")  # fmt: skip
+    print(
+        f"| squeeze_jax.render.Renderer (no shadows/reflections, 4x MSAA) | "
+        f"{ours / n * 100:.2f} | {n / ours:.1f} |"
+    )
+    print(
+        f"| mujoco.Renderer defaults (shadows, reflections; RGB and depth passes) | "
+        f"{base / n * 100:.2f} | {n / base:.1f} |"
+    )
+    print(
+        f"ratio: ours is {base / ours:.1f}x faster; the whole estimate (render RGB + noise + "
+        f"cv2.aruco + solvePnP) takes {pipeline / n * 1000:.0f} ms per frame"
+    )
 
 
 def main(argv=None):

@@ -350,6 +350,15 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
 
     obs_dim = 13 if cfg.include_step else 12
     return Env(
-        cfg, scene, estimate, step_t, step_r, reset, step, observe, obs_dim, move=move,
+        cfg,
+        scene,
+        estimate,
+        step_t,
+        step_r,
+        reset,
+        step,
+        observe,
+        obs_dim,
+        move=move,
         reward_add=reward_add,
-    )  # fmt: skip
+    )

@@ -292,8 +292,15 @@ class Renderer:
         adr = int(m.tex_adr[tid])
         m.tex_data[adr : adr + w * h * nc] = tex.reshape(-1)
 
-    def render(self, q, key=None, *, color_sigma=COLOR_SIGMA, depth_sigma_m=DEPTH_SIGMA_M,
-               depth: bool = True) -> Frame:  # fmt: skip
+    def render(
+        self,
+        q,
+        key=None,
+        *,
+        color_sigma=COLOR_SIGMA,
+        depth_sigma_m=DEPTH_SIGMA_M,
+        depth: bool = True,
+    ) -> Frame:
         """Render configuration ``q`` (6,). ``key`` (a JAX key or an int) seeds the noise;
         None renders noise-free."""
         if self._con is None:
@@ -310,9 +317,14 @@ class Renderer:
         mujoco.mj_camlight(self.model, self.data)
         self._ctx.make_current()
         mujoco.mjv_updateScene(
-            self.model, self.data, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL,
+            self.model,
+            self.data,
+            self._opt,
+            None,
+            self._cam,
+            mujoco.mjtCatBit.mjCAT_ALL,
             self._scn,
-        )  # fmt: skip
+        )
         mujoco.mjr_render(self._rect, self._scn, self._con)
         mujoco.mjr_readPixels(self._rgb, self._z if depth else None, self._rect, self._con)
         rgb = np.flipud(self._rgb)
@@ -355,8 +367,11 @@ class Renderer:
 def _rng(key) -> np.random.Generator:
     if isinstance(key, int | np.integer):
         return np.random.default_rng(int(key))
-    data = np.asarray(jax.random.key_data(key) if jax.dtypes.issubdtype(
-        getattr(key, "dtype", None), jax.dtypes.prng_key) else key)  # fmt: skip
+    data = np.asarray(
+        jax.random.key_data(key)
+        if jax.dtypes.issubdtype(getattr(key, "dtype", None), jax.dtypes.prng_key)
+        else key
+    )
     return np.random.default_rng(data.astype(np.uint32).ravel().tolist())
 
 
@@ -640,8 +655,13 @@ def plot_comparison(cmp: dict, path) -> None:
     for ax, k, scale, unit in ((axes[0], "et", 100.0, "cm"), (axes[1], "er", 180 / np.pi, "°")):
         r, s = cmp[f"{k}_render"][b] * scale, cmp[f"{k}_surrogate"][b] * scale
         ax.scatter(r, s, s=6, alpha=0.5, label="one surrogate draw")
-        ax.scatter(r, cmp[f"{k}_surrogate_mean"][b] * scale, s=6, alpha=0.5,
-                   label="surrogate mean of draws")  # fmt: skip
+        ax.scatter(
+            r,
+            cmp[f"{k}_surrogate_mean"][b] * scale,
+            s=6,
+            alpha=0.5,
+            label="surrogate mean of draws",
+        )
         hi = float(np.percentile(np.concatenate([r, s]), 99.5))
         ax.plot([0, hi], [0, hi], "k--", lw=1, label="equal")
         ax.axvline(np.median(r), color="C2", lw=1, label="render median")
@@ -651,8 +671,11 @@ def plot_comparison(cmp: dict, path) -> None:
         sym = "εt" if k == "et" else "εr"
         ax.set_xlabel(f"rendered pipeline {sym} ({unit})")
         ax.set_ylabel(f"jitted surrogate {sym} ({unit})")
-        ax.set_title(f"{sym}: Spearman ρ {cmp[f'{k}_spearman']:.2f} (mean of draws "
-                     f"{cmp[f'{k}_spearman_expected']:.2f})", fontsize=10)  # fmt: skip
+        ax.set_title(
+            f"{sym}: Spearman ρ {cmp[f'{k}_spearman']:.2f} (mean of draws "
+            f"{cmp[f'{k}_spearman_expected']:.2f})",
+            fontsize=10,
+        )
         ax.legend(fontsize=7)
     fig.suptitle(f"End-effector error per pose, {int(b.sum())} poses: rendered ArUco vs surrogate")
     fig.tight_layout()
@@ -677,8 +700,9 @@ def _draw_overlay(frame_rgb, det: MarkerDetection, T_C_A_true, K, text_lines):
     y = 22
     for line in text_lines:
         cv2.putText(img, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(img, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1,
-                    cv2.LINE_AA)  # fmt: skip
+        cv2.putText(
+            img, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA
+        )
         y += 22
     return img
 
@@ -734,8 +758,12 @@ def rollout(
         vdir.mkdir(parents=True, exist_ok=True)
         fourcc = cv2.VideoWriter_fourcc(*"mp4v")
         for e in range(n_video):
-            w = cv2.VideoWriter(str(vdir / f"episode_{e:03d}.mp4"), fourcc, fps,
-                                (estimator.renderer.width, estimator.renderer.height))  # fmt: skip
+            w = cv2.VideoWriter(
+                str(vdir / f"episode_{e:03d}.mp4"),
+                fourcc,
+                fps,
+                (estimator.renderer.width, estimator.renderer.height),
+            )
             if not w.isOpened():
                 raise RenderError(f"cannot open a video writer for {vdir}")
             writers[e] = w
@@ -824,5 +852,6 @@ def rollout(
         done = done | (a == STOP) | (np.asarray(state.n) >= env.config.max_steps)
     for w in writers.values():
         w.release()
-    return Rollout(initial, state, jnp.asarray(actions_log), jnp.asarray(stopped),
-                   jnp.asarray(length))  # fmt: skip
+    return Rollout(
+        initial, state, jnp.asarray(actions_log), jnp.asarray(stopped), jnp.asarray(length)
+    )

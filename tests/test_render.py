@@ -205,8 +205,21 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
     cli = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cli)
     out = tmp_path / "ev"
-    rc = cli.main(["--model", str(root / "models" / "marker"), "--render", "--episodes", "2",
-                   "--table4-calibrations", "0", "--video", "1", "--out", str(out)])  # fmt: skip
+    rc = cli.main(
+        [
+            "--model",
+            str(root / "models" / "marker"),
+            "--render",
+            "--episodes",
+            "2",
+            "--table4-calibrations",
+            "0",
+            "--video",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     rep = json.loads((out / "rendered" / "report.json").read_text())
     assert set(rep["methods"]) == {"initial", "agent"}
@@ -230,6 +243,15 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
     np.testing.assert_array_equal(np.asarray(r.final.q), np.asarray(r.initial.q))
     est.close()
     # A non-marker model is refused with a clear message.
-    rc = cli.main(["--model", str(root / "models" / "depth"), "--render", "--episodes", "1",
-                   "--out", str(tmp_path / "d")])  # fmt: skip
+    rc = cli.main(
+        [
+            "--model",
+            str(root / "models" / "depth"),
+            "--render",
+            "--episodes",
+            "1",
+            "--out",
+            str(tmp_path / "d"),
+        ]
+    )
     assert rc == 2
