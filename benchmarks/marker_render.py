@@ -2,6 +2,7 @@
 
     python benchmarks/marker_render.py compare --out docs/figures   # 1000 poses, ~2 min
     python benchmarks/marker_render.py speed                        # 100 frames at 640x480
+    python benchmarks/marker_render.py repeatability                # noise vs systematic
 
 ``compare`` renders ``--poses`` initial poses (key PRNGKey(3_000_017), used for nothing
 else), runs cv2.aruco + IPPE_SQUARE on each frame, and estimates the same poses with the
@@ -79,6 +80,40 @@ def compare(args) -> None:
         print(f"wrote {out / 'marker_render_vs_surrogate.png'} and .json")
 
 
+def repeatability(args) -> None:
+    """How much of each pipeline's per-pose error repeats when only the noise changes."""
+    from squeeze_jax import estimators
+
+    scene = sj.load_scene()
+    s = sj.sample_initial(scene, jax.random.PRNGKey(4_000_037), args.poses)
+    ok = np.asarray(s.ok)
+    q, T_true = np.asarray(s.q)[ok], np.asarray(scene.T_C_R @ s.T_R_E)[ok]
+    rm = render.RenderedMarker(scene, strict=True)
+    sur = estimators.make("marker")
+    f = jax.jit(lambda k, qq: sur(k, scene, qq))
+    runs = {
+        "rendered": [rm.details(jax.random.PRNGKey(100 + d), q)[2] for d in range(args.draws)],
+        "surrogate": [np.asarray(f(jax.random.PRNGKey(200 + d), q)[0]) for d in range(args.draws)],
+    }
+    rm.close()
+    print(f"{len(q)} poses (key PRNGKey(4000037)) x {args.draws} noise draws each")
+    print("| pipeline | error | systematic share of variance | Spearman ρ draw 1 vs draw 2 |")
+    print("|---|---|---|---|")
+    means = {}
+    for name, Ts in runs.items():
+        errs = [render._pose_errors(T, T_true) for T in Ts]
+        for i, k in enumerate(("εt", "εr")):
+            x = np.stack([e[i] for e in errs])
+            sys_var, noise_var = x.mean(0).var(), x.var(0, ddof=1).mean()
+            means[name, k] = x.mean(0)
+            share = sys_var / (sys_var + noise_var)
+            rho = render.spearman(x[0], x[1])
+            print(f"| {name} | {k} | {share:.2f} | {rho:.3f} |")
+    for k in ("εt", "εr"):
+        rho = render.spearman(means["rendered", k], means["surrogate", k])
+        print(f"{k}: Spearman ρ of the per-pose means, rendered vs surrogate: {rho:.3f}")
+
+
 def speed(args) -> None:
     import mujoco
 
@@ -144,10 +179,13 @@ def main(argv=None):
         action="store_true",
         help="compare the earlier paper-matched surrogate (estimators.PAPER_LEVEL_MARKER)",
     )
+    rp = sub.add_parser("repeatability", help="systematic vs noise share of each error")
+    rp.add_argument("--poses", type=int, default=200)
+    rp.add_argument("--draws", type=int, default=4)
     sp = sub.add_parser("speed", help="frames per second")
     sp.add_argument("--frames", type=int, default=100)
     args = ap.parse_args(argv)
-    {"compare": compare, "speed": speed}[args.cmd](args)
+    {"compare": compare, "speed": speed, "repeatability": repeatability}[args.cmd](args)
 
 
 if __name__ == "__main__":
