@@ -36,7 +36,8 @@ CV_RW = {"shah": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH, "li": cv2.CALIB_ROBOT_WORL
 # OpenCV's test tolerances (test_hand_eye.cpp); robot-world methods use the loose ones.
 ROT_TOL = {"andreff": 1e-2, "daniilidis": 1e-2}
 T_TOL = {"andreff": 7e-2}
-MEDIAN_SLACK = 1.10  # our error median may exceed OpenCV's by at most 10%
+# "No worse than OpenCV": our error medians may exceed OpenCV's only by round-off.
+MEDIAN_SLACK = 1.0 + 1e-9
 
 K = 10
 N_TRIALS = 100
@@ -214,7 +215,7 @@ def test_noise_free_truth_and_opencv(method, data, results):
 @pytest.mark.parametrize("method", METHODS)
 def test_opencv_noise_protocol(method, data, results):
     """100 trials x 10 poses, sigma 0.002 (rvec) / 0.005 m (t) on T_C_M: OpenCV's
-    tolerances on every trial and an error median within 10% of OpenCV's."""
+    tolerances on every trial and error medians no larger than OpenCV's."""
     sl = data["noisy"]
     Z, _, v = (r[sl] for r in results[method])
     assert v.all()
