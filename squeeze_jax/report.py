@@ -514,21 +514,26 @@ def episode_states(env: Env, act: Callable, key, episode: int = 0):
     """Per-step states of one held-out episode (the ``episode``-th of ``rollout``'s key).
 
     Re-runs ``rollout`` recording the state after every step; returns a list of
-    (T_R_E, T_C_E_hat, action) from the initial pose to the end of the episode.
+    (T_R_E, T_C_E_hat, action) from the initial pose to the end of the episode. The reset
+    and the step are jitted once and reused for every step of the episode.
     """
     k_reset, k_run = jax.random.split(key)
     n = episode + 1
-    state, obs = jax.vmap(env.reset)(jax.random.split(k_reset, n))
-    out = [(state.T_R_E[episode], state.T_C_E_hat[episode], None)]
-    done = np.zeros(n, bool)
-    for k in jax.random.split(k_run, env.config.max_steps):
+    state, obs = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, n))
+
+    @jax.jit
+    def step(k, state, obs):
         k_act, k_env = jax.random.split(k)
         a = jax.vmap(act)(obs, jax.random.split(k_act, n))
         state, obs, _, d, _ = jax.vmap(env.step)(jax.random.split(k_env, n), state, a)
-        if done[episode]:
-            break
+        return state, obs, a, d
+
+    out = [(state.T_R_E[episode], state.T_C_E_hat[episode], None)]
+    for k in jax.random.split(k_run, env.config.max_steps):
+        state, obs, a, d = step(k, state, obs)
         out.append((state.T_R_E[episode], state.T_C_E_hat[episode], int(a[episode])))
-        done = done | np.asarray(d)
+        if bool(d[episode]):
+            break
     return out
 
 

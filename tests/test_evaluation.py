@@ -86,6 +86,19 @@ def test_all_methods_start_from_the_same_poses_and_report_has_every_key(depth_en
     assert "Table I" in md and "Table II" in md and "Table III" in md and "DenseFusion" in md
 
 
+def test_episode_states_replays_the_rollouts_episode(depth_env, small_eval):
+    """The trajectory figure's replay is the evaluated episode: same start, actions, end."""
+    r = small_eval["random"]
+    ep = 2
+    steps = R.episode_states(depth_env, E.random_policy(depth_env), jax.random.PRNGKey(11), ep)
+    n = int(r.length[ep])
+    assert len(steps) == n + 1 and steps[0][2] is None
+    assert [a for _, _, a in steps[1:]] == [int(a) for a in np.asarray(r.actions[ep, :n])]
+    np.testing.assert_allclose(steps[0][0], r.initial.T_R_E[ep], atol=1e-6)
+    np.testing.assert_allclose(steps[-1][0], r.final.T_R_E[ep], atol=1e-5)
+    np.testing.assert_allclose(steps[-1][1], r.final.T_C_E_hat[ep], atol=1e-4)
+
+
 def _pnp_cv2(K, P, uv):
     ok, rvec, tvec = cv2.solvePnP(P, uv, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
     T = np.eye(4)
