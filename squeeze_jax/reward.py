@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
-from squeeze_jax._checks import check_finite
+from squeeze_jax._checks import as_array, check_finite, concrete_numpy
 
 __all__ = ["reward", "discrete_reward"]
 
@@ -24,9 +25,13 @@ def reward(add_n, add_0, n):
 
     -1 for a stop as the very first action, ``discrete_reward(add_n, add_0)`` for a later
     stop. Non-stop steps get 0, which the environment applies. ``add_0`` is the estimate's
-    ADD at the initial pose. Broadcasts; a NaN ADD gives the lowest reward, 1.
+    ADD at the initial pose. Broadcasts. An ADD of ``+inf`` (an invalid estimate) gives the
+    lowest reward, 1; eagerly a NaN ADD raises a ``ValueError`` (inside ``jit`` it gives 1).
     """
-    for name, x in (("add_n", add_n), ("add_0", add_0), ("n", n)):
-        check_finite(name, x)
+    for name, x in (("add_n", add_n), ("add_0", add_0)):
+        a = concrete_numpy(as_array(name, x))
+        if a is not None and np.any(np.isnan(a)):
+            raise ValueError(f"{name}: contains NaN (an invalid estimate's ADD is +inf)")
+    check_finite("n", n)
     n = jnp.asarray(n)
     return jnp.where(n <= 1, -1.0, discrete_reward(add_n, add_0))

@@ -27,7 +27,9 @@ from squeeze_jax._checks import (
     check_rotation,
     check_shape,
     check_transform,
+    finite_p,
     is_concrete,
+    rotation_p,
 )
 
 __all__ = [
@@ -143,7 +145,16 @@ def _matrix_to_rpy(R: jax.Array) -> jax.Array:
     return jnp.stack([_wrap_pi(rx), ry, _wrap_pi(rz)], axis=-1)
 
 
+def _quat_ok(q: jax.Array) -> jax.Array:
+    """A quaternion that can be normalised: finite with a norm well above underflow."""
+    xp = jnp if isinstance(q, jax.core.Tracer) else np
+    n2 = xp.sum(xp.where(finite_p(q), q, 0.0) ** 2, axis=-1)
+    return finite_p(q, 1) & (n2 > float(np.finfo(_as_float(q).dtype).tiny) ** 0.5)
+
+
 def _quat_to_matrix(q: jax.Array) -> jax.Array:
+    ok = _quat_ok(q)
+    q = jnp.where(ok[..., None], q, jnp.asarray([1.0, 0.0, 0.0, 0.0], q.dtype))
     q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = (q[..., i] for i in range(4))
     rows = [
@@ -276,12 +287,7 @@ def _project_to_so3(M: jax.Array) -> jax.Array:
 
 
 def _is_rotation(R: jax.Array, atol: float | None = None) -> jax.Array:
-    if atol is None:
-        atol = 1e-8 if R.dtype == jnp.float64 else 1e-4
-    eye = jnp.eye(3, dtype=R.dtype)
-    ortho = jnp.max(jnp.abs(_mT(R) @ R - eye), axis=(-2, -1))
-    det = _det3(R)
-    return (ortho <= atol) & (jnp.abs(det - 1.0) <= atol)
+    return rotation_p(R, atol)
 
 
 # --------------------------------------------------------------------------- #
@@ -320,15 +326,17 @@ def matrix_to_rpy(R) -> jax.Array:
     return _matrix_to_rpy(_arg("R", R, (3, 3), rot=True))
 
 
-def quat_to_matrix(q) -> jax.Array:
+def quat_to_matrix(q, *, with_valid: bool = False):
     """Quaternion ``(w, x, y, z)`` (..., 4), normalised first -> rotation (..., 3, 3).
 
-    A zero quaternion raises when concrete and gives NaN under ``jit``.
+    A zero (or non-finite) quaternion raises when concrete; under ``jit`` it gives the
+    identity, and ``valid = False`` with ``with_valid=True`` (returns ``(R, valid)``).
     """
     q = _arg("q", q, (4,))
-    if is_concrete(q) and np.any(np.all(np.asarray(q) == 0, axis=-1)):
+    if is_concrete(q) and not np.all(_quat_ok(np.asarray(q))):
         raise ValueError("q: zero quaternion cannot be normalised")
-    return _quat_to_matrix(q)
+    R = _quat_to_matrix(q)
+    return (R, _quat_ok(q)) if with_valid else R
 
 
 def matrix_to_quat(R) -> jax.Array:

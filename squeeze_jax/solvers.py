@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from squeeze_jax import se3
-from squeeze_jax._checks import check_finite, check_shape, concrete_numpy
+from squeeze_jax._checks import check_finite, check_int, check_real, check_shape, concrete_numpy
 
 __all__ = ["pnp", "pnp_square", "register"]
 
@@ -737,9 +737,7 @@ def _check_weights(weights, n, dtype):
 
 
 def _check_iters(iters):
-    if not isinstance(iters, int | np.integer) or isinstance(iters, bool) or iters < 0:
-        raise ValueError(f"iters: expected a non-negative int, got {iters!r}")
-    return int(iters)
+    return check_int("iters", iters, minimum=0)
 
 
 def _common(*xs):
@@ -785,6 +783,7 @@ def pnp(
     Concrete non-finite input or negative weights raise ``ValueError``.
     """
     iters = _check_iters(iters)
+    max_rms_px = check_real("max_rms_px", max_rms_px, positive=True, finite=False)
     K = _arg("K", K, (3, 3))
     points_X = _arg("points_X", points_X, (None, 3))
     uv = _arg("uv", uv, (None, 2))
@@ -821,6 +820,7 @@ def pnp_square(K, side, uv, *, iters: int = 15, max_rms_px: float = 2.0):
     ``side <= 0`` raise ``ValueError``.
     """
     iters = _check_iters(iters)
+    max_rms_px = check_real("max_rms_px", max_rms_px, positive=True, finite=False)
     K = _arg("K", K, (3, 3))
     side = _arg("side", side, ())
     a = concrete_numpy(side)

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
 import jax
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 import squeeze_jax as sj
 
@@ -29,3 +32,24 @@ def jitted(scene):
         "ik": jax.jit(lambda q0, T: sj.ik(scene, q0, T, full_output=True)),
         "validity": jax.jit(lambda q: sj.validity.validity(scene, q)),
     }
+
+
+# Hypothesis (tests/test_fuzz_*.py). "ci", the default, is derandomized so that a CI run is
+# reproducible, and small enough for CI's time; "thorough" (HYPOTHESIS_PROFILE=thorough)
+# draws fresh, many more examples for a local fuzzing session.
+settings.register_profile(
+    "ci",
+    deadline=None,
+    derandomize=True,
+    max_examples=30,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+settings.register_profile(
+    "thorough",
+    deadline=None,
+    max_examples=500,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

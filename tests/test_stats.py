@@ -76,7 +76,13 @@ def test_add_auc_hand_computed(mode):
     f = MODES[mode](sj.add_auc)
     # 0 -> 1, 2.5 cm -> 0.5, 5 cm -> 0, 10 cm -> 0: mean 0.375
     np.testing.assert_allclose(f(jnp.array([0.0, 0.025, 0.05, 0.10])), 37.5, rtol=1e-6)
-    np.testing.assert_allclose(f(jnp.array([0.01, jnp.inf, jnp.nan])), 80.0 / 3, rtol=1e-6)
+    # +inf (an invalid estimate) scores 0; NaN is refused eagerly and scores 0 under jit.
+    np.testing.assert_allclose(f(jnp.array([0.01, jnp.inf, 0.2])), 80.0 / 3, rtol=1e-6)
+    if mode == "eager":
+        with pytest.raises(ValueError, match="add_values"):
+            f(jnp.array([0.01, jnp.inf, jnp.nan]))
+    else:
+        np.testing.assert_allclose(f(jnp.array([0.01, jnp.inf, jnp.nan])), 80.0 / 3, rtol=1e-6)
 
 
 @pytest.mark.parametrize("mode", MODES)
