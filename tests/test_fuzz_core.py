@@ -132,6 +132,25 @@ def test_pose_error_examples_of_the_issue():
         sj.pose_error(np.tile(T, (3, 1, 1)), np.tile(T, (2, 1, 1)))
 
 
+def test_calibrate_examples_of_the_issue():
+    T = make_T(3, "rigid", batch=())
+    B = T.copy()
+    B[3, :3] = [0.1, 0.0, 0.0]  # a bad last row: refused eagerly, flagged under jit
+    T_C_R, ok = _JIT["calibrate"](jnp.asarray(T, jnp.float32), jnp.asarray(B, jnp.float32))
+    assert not bool(ok)
+    np.testing.assert_array_equal(np.asarray(T_C_R), np.eye(4))
+    with pytest.raises(ValueError, match="T_R_E: last row"):
+        sj.calibrate(T, B, with_valid=True)
+    H = T.copy()
+    H[:3, 3] = [3e38, -3e38, 3e38]
+    G = -H + 2 * T
+    T_C_R, ok = _JIT["calibrate"](jnp.asarray(H, jnp.float32), jnp.asarray(G, jnp.float32))
+    assert np.all(np.isfinite(np.asarray(T_C_R)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        ref = H @ np.linalg.inv(G)
+    assert not bool(ok) or np.allclose(np.asarray(T_C_R), ref, rtol=1e-4)
+
+
 def test_float32_results_cast_to_float64_are_rotations():
     """A rotation computed in float32 and cast to float64 is accepted (tolerance follows the
     dtype with a float64 floor of 1e-6), by pose_error and by calibrate_multi."""
