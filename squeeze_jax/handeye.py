@@ -27,13 +27,29 @@ Robot-world methods (shah, li) solve ``A_k Y = Z B_k`` for both unknowns at once
 (``cv2.calibrateRobotWorldHandEye``): ``world2cam = T_C_M_k``, ``base2gripper = T_R_E_k``;
 it returns ``base2world = T_M_E`` (so ``T_E_M`` is its inverse) and ``gripper2cam = T_C_R``.
 
-Degenerate input: fewer than 3 poses, pure translations, near-identical poses, or hand
-motions whose rotation axes are all parallel make the rotation (and translation) system
-rank-deficient; ``valid`` is then False. Quaternion signs are canonicalised (w >= 0) so sign
-flips of the input do not matter. At exactly 180 degrees a pair's quaternion sign (tsai,
-horaud, daniilidis) or rotation-vector sign (park) is ambiguous and that pair can bias the
-result (not flagged); 1e-6 rad away all methods are still exact (tested). andreff, shah and
-li use neither and are unaffected.
+Degenerate and ill-conditioned input (docs/handeye.md): ``valid`` is computed from the
+data, never from a truth, per method and in the input's precision (eps), so that on
+noise-free data a valid answer is right to about sqrt(eps) (f32 3.5e-4, f64 1.5e-8; rad, m):
+
+* every input pose must pass ``_checks.transform_p`` (finite, rotation within the dtype's
+  tolerance, last row 0 0 0 1), K >= 3, and the answer must be finite;
+* motion spread: with s1 the second singular value (rms) of the pair motion vectors
+  2 q_xyz (hand and marker, the smaller) and L the largest translation (m), the predicted
+  rounding error ``c * eps * ((1 + L) / s1) ** 3`` must not exceed sqrt(eps), ``c`` per
+  method and dtype in ``_COND`` (twice the envelope measured by
+  ``benchmarks/hand_eye_conditioning.py``). This flags pure translations, parallel axes and
+  motions too small for the precision (in float32 s1 below ~0.05-0.1 rad for L ~ 1 m);
+* tsai, park, horaud and daniilidis read a sign off each pair (quaternion, rotation
+  vector), set by rounding where the pair's angle is near 180 degrees: pairs with
+  |w| = |cos(angle / 2)| <= sqrt(eps) (hand or marker) get zero weight, and the spread test
+  runs on the remaining pairs (so I, Rx(π), Ry(π), Rz(π) is flagged for them, while andreff
+  and li, which read no sign, solve it). Without such pairs the answer is bit for bit the
+  unweighted one;
+* tsai also needs eps * cond(N) <= 1e-2 for its 3x3 normal matrix N (singular when the
+  unknown R_X is a 180-degree rotation), shah a gap K^2 - s_2^2 > sqrt(eps) K^2 below the
+  top singular value of its Kronecker sum.
+
+Quaternion signs are canonicalised (w >= 0) so sign flips of the input do not matter.
 """
 
 from __future__ import annotations
@@ -45,15 +61,43 @@ import jax.numpy as jnp
 import numpy as np
 
 from squeeze_jax import se3
-from squeeze_jax._checks import check_finite, check_shape, check_transform, concrete_numpy
+from squeeze_jax._checks import (
+    check_finite,
+    check_int,
+    check_real,
+    check_shape,
+    check_transform,
+    concrete_numpy,
+    finite_p,
+    transform_p,
+)
 from squeeze_jax.solvers import _register_single
 
 __all__ = ["calibrate_multi", "hand_eye", "refine", "HAND_EYE_METHODS"]
 
 HAND_EYE_METHODS = ("tsai", "park", "horaud", "daniilidis", "andreff", "shah", "li")
 _MULTI_METHODS = ("points", "chordal")
-_MIN_AXIS_SPREAD = 1e-4  # rad: second singular value of the motion rotation vectors (rms)
-_REL_AXIS_SPREAD = 1e-6  # ... relative to the largest
+# Conditioning (see the module docstring and docs/handeye.md). The rounding error of every
+# method's answer (rad and m) is below ``c * eps * ((1 + L) / s1) ** 3``, s1 the second
+# singular value (rms) of the pair motion vectors 2 q_xyz (rad), L the largest translation
+# in the data (m); ``valid`` is False where that prediction exceeds ``sqrt(eps)`` (f32
+# 3.5e-4, f64 1.5e-8). c (float32, float64) is twice the largest error / (eps * model)
+# measured by ``python benchmarks/hand_eye_conditioning.py`` on noise-free tiny,
+# anisotropic and generic motion sets (K = 5, 10, 20).
+_COND = {
+    "tsai": (0.13, 1.0),
+    "park": (0.04, 0.1),
+    "horaud": (0.12, 0.15),
+    "daniilidis": (0.2, 0.08),
+    "andreff": (0.03, 0.07),
+    "shah": (0.5, 0.6),
+    "li": (0.9, 60.0),
+}
+# Methods that read a sign off each pair's motion (quaternion: tsai, horaud, daniilidis;
+# rotation vector: park). A pair's sign is set by rounding where its angle is within
+# ~eps of 180 deg (w = cos(angle / 2) ~ 0); such pairs get zero weight.
+_PAIR_SIGN = ("tsai", "park", "horaud", "daniilidis")
+_TSAI_COND = 1e-2  # eps * cond(N) above which Tsai's normal matrix is singular (R_X ~ 180 deg)
 
 
 # --------------------------------------------------------------------------- #
@@ -77,14 +121,22 @@ def _after(x, *deps):
 
 
 def _rigid(T):
-    finite = jnp.all(jnp.isfinite(T))
-    Ts = jnp.where(finite, T, jnp.eye(4, dtype=T.dtype))
-    return finite & jnp.all(se3._is_rotation(Ts[..., :3, :3]))
+    """``_checks.transform_p`` of every pose in ``T`` (..., 4, 4), ANDed to one flag."""
+    return jnp.all(transform_p(T))
 
 
 def _sanitize_T(T):
+    """``T`` with every non-finite pose replaced by the identity (keeps the solvers NaN-free).
+
+    Finite but non-rigid poses pass through: ``_rigid`` flags them and the placeholders mask
+    the answer. (Sanitising by ``transform_p`` changes XLA's fusion of shah's float32 program
+    and its answers by ~30 ulp; this keeps the shipped reports bit for bit.)"""
     ok = jnp.isfinite(T).all(axis=(-1, -2), keepdims=True)
     return jnp.where(ok, T, jnp.eye(4, dtype=T.dtype))
+
+
+def _eps(dtype) -> float:
+    return float(np.finfo(dtype).eps)
 
 
 def _rel(T):
@@ -163,6 +215,15 @@ def _solve3(N, b):
     return (adj @ b) / det
 
 
+def _solve3_cond(N, b):
+    """``_solve3`` and the condition estimate ||N||_F ||adj N||_F / |det N| (>= cond_2 N)."""
+    c0, c1, c2 = N[:, 0], N[:, 1], N[:, 2]
+    adj = jnp.stack([jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)])  # rows
+    det = jnp.dot(c0, adj[0])
+    cond = jnp.sqrt(jnp.sum(N * N) * jnp.sum(adj * adj)) / jnp.abs(det)
+    return (adj @ b) / det, cond
+
+
 def _gram(X, y=None):
     """sum_p X_p^T X_p (and sum_p X_p^T y_p) for stacked blocks X (P, r, n), y (P, r).
 
@@ -183,31 +244,39 @@ def _translation_ls(RA, tA, tB, RX):
     return _solve3(N, b)
 
 
-def _axis_spread_ok(a):
-    """Flag from the (P, 3) motion axes ``a``: do they span at least two directions?"""
-    s = jnp.sqrt(jnp.clip(jnp.linalg.eigvalsh(a.T @ a / a.shape[0]), 0.0))  # ascending
-    return (s[1] > _MIN_AXIS_SPREAD) & (s[1] > _REL_AXIS_SPREAD * s[2])
+def _spread(a, keep=None):
+    """(s1, s2): the 2nd and 3rd singular values (rms) of the (P, 3) motion vectors ``a``
+    (rows with ``keep`` False left out). s1 > 0 iff the motions rotate about >= 2 axes."""
+    if keep is not None:
+        a = jnp.where(keep[:, None], a, 0.0)
+        n = jnp.maximum(jnp.sum(keep), 1).astype(a.dtype)
+    else:
+        n = a.shape[0]
+    s = jnp.sqrt(jnp.clip(jnp.linalg.eigvalsh(a.T @ a / n), 0.0))  # ascending
+    return s[1], s[2]
 
 
-def _pair_axes(R):
-    """2 q_xyz of every pair motion R_j R_i^T (i < j) from the K poses' rotations ``R``.
+def _pair_quat(R):
+    """(w, v) of every pair motion R_j R_i^T (i < j) from the K poses' rotations ``R``:
+    w = cos(θ/2) and v = 2 q_xyz = 2 sin(θ/2) axis, up to a common sign.
 
-    v = 2 q_xyz = 2 sin(θ/2) axis is ≈ the rotation vector for small θ and well defined up
-    to sign at 180° (the Gram matrix in ``_axis_spread_ok`` ignores the sign); cheaper than
-    the log map. The vector part of q_j ⊗ conj(q_i) is bilinear in the poses' quaternions,
-    so K conversions replace K(K-1)/2 matrix products and conversions.
+    v is ≈ the rotation vector for small θ and well defined up to sign at 180° (the Gram
+    matrix in ``_spread`` ignores the sign); cheaper than the log map. q_j ⊗ conj(q_i) is
+    bilinear in the poses' quaternions, so K conversions replace K(K-1)/2 matrix products
+    and conversions; its rounding error is ~eps, so |w| tells a pair near 180° reliably.
     """
     q = se3._matrix_to_quat(R)
     K = R.shape[0]
     qj = jnp.concatenate([q[d:] for d in range(1, K)])
     qi = jnp.concatenate([q[: K - d] for d in range(1, K)])
     wj, vj, wi, vi = qj[:, :1], qj[:, 1:], qi[:, :1], qi[:, 1:]
-    return 2.0 * (wi * vj - wj * vi - jnp.cross(vj, vi))
+    w = wj[:, 0] * wi[:, 0] + jnp.sum(vj * vi, axis=-1)
+    return w, 2.0 * (wi * vj - wj * vi - jnp.cross(vj, vi))
 
 
-def _axis_ok(R):
-    """True if the pair motions of the K poses ``R`` rotate about >= 2 directions."""
-    return _axis_spread_ok(_pair_axes(R))
+def _pair_axes(R):
+    """v = 2 q_xyz of every pair motion (see ``_pair_quat``)."""
+    return _pair_quat(R)[1]
 
 
 # --------------------------------------------------------------------------- #
@@ -224,35 +293,45 @@ def _rot_from_mrp2(P):
     )
 
 
-def _tsai(RA, tA, RB, tB):
+# The pair-sign methods take ``w`` (P,): 1 for a pair used for the rotation, 0 for one left
+# out (near 180 degrees, see ``_conditioning``). Multiplying by 1.0 is exact, so a set without
+# such pairs gives bit for bit the unweighted answer. Every solver returns (R_X, t_X, ok)
+# with ``ok`` its own conditioning test (True where it has none).
+
+
+def _tsai(RA, tA, RB, tB, w):
     qa, qb = se3._matrix_to_quat(RA), se3._matrix_to_quat(RB)
     Pg, Pc = 2 * qa[:, 1:], 2 * qb[:, 1:]
-    S = se3._hat(Pg + Pc)
-    d = Pc - Pg
+    w = w[:, None]  # weighting the vectors (not the 3x3 blocks) is cheaper and as exact
+    S = se3._hat((Pg + Pc) * w)
+    d = (Pc - Pg) * w
     N, b = _gram(S, d)
-    Pp = _solve3(N, b)
+    Pp, cond = _solve3_cond(N, b)
     P = 2 * Pp / jnp.sqrt(1 + jnp.sum(Pp * Pp))
     RX = _rot_from_mrp2(P)
-    return RX, _translation_ls(RA, tA, tB, RX)
+    # Tsai's own singularity: at R_X = 180 deg every Pg + Pc is parallel to its axis and N
+    # is singular (the modified Rodrigues vector Pp = tan(θ/2) axis is infinite).
+    ok = _eps(RA.dtype) * cond <= _TSAI_COND
+    return RX, _translation_ls(RA, tA, tB, RX), ok
 
 
-def _park(RA, tA, RB, tB):
+def _park(RA, tA, RB, tB, w):
     a, b = se3._log_so3(RA), se3._log_so3(RB)
-    M = jnp.einsum("pa,pb->ab", b, a)  # sum beta alpha^T
+    M = jnp.einsum("pa,pb->ab", b * w[:, None], a)  # sum beta alpha^T
     RX = se3._project_to_so3(M.T)
-    return RX, _translation_ls(RA, tA, tB, RX)
+    return RX, _translation_ls(RA, tA, tB, RX), jnp.array(True)
 
 
-def _horaud(RA, tA, RB, tB):
+def _horaud(RA, tA, RB, tB, w):
     qa, qb = se3._matrix_to_quat(RA), se3._matrix_to_quat(RB)
-    D = _quat_mul_L(qa) - _quat_mul_R(qb)
+    D = _quat_mul_L(qa * w[:, None]) - _quat_mul_R(qb * w[:, None])  # linear in (qa, qb)
     S = _gram(D)
     _, V = jnp.linalg.eigh(S)
     RX = se3._quat_to_matrix(V[:, 0])
-    return RX, _translation_ls(RA, tA, tB, RX)
+    return RX, _translation_ls(RA, tA, tB, RX), jnp.array(True)
 
 
-def _andreff(RA, tA, RB, tB):
+def _andreff(RA, tA, RB, tB, w=None):
     dt = RA.dtype
     P = RA.shape[0]
     eye3, eye9 = jnp.eye(3, dtype=dt), jnp.eye(9, dtype=dt)
@@ -267,7 +346,7 @@ def _andreff(RA, tA, RB, tB):
     det = se3._det3(R)
     det = jnp.where(det == 0, 1.0, det)
     R = R * (jnp.sign(det) / jnp.abs(det) ** (1.0 / 3.0))
-    return se3._project_to_so3(R), x[9:]
+    return se3._project_to_so3(R), x[9:], jnp.array(True)
 
 
 def _eigh2(Q):
@@ -294,7 +373,7 @@ def _dual_quat(R, t):
     return q, qd
 
 
-def _daniilidis(RA, tA, RB, tB):
+def _daniilidis(RA, tA, RB, tB, w):
     # Daniilidis Eq. 31 (as OpenCV): per pair the 6 vector rows
     # [a - b, [a + b]x, 0, 0; a' - b', [a' + b']x, a - b, [a + b]x] (q, q') = 0.
     a, ad = _dual_quat(RA, tA)
@@ -303,6 +382,7 @@ def _daniilidis(RA, tA, RB, tB):
     def block(p, q):
         return jnp.concatenate([(p - q)[..., 1:, None], se3._hat(p[..., 1:] + q[..., 1:])], -1)
 
+    a, ad, b, bd = (x * w[:, None] for x in (a, ad, b, bd))  # block() is linear in them
     D, Dd = block(a, b), block(ad, bd)
     # S = M^T M for M = [[D, 0], [Dd, D]], from the Gram matrix of [D | Dd].
     G = _gram(jnp.concatenate([D, Dd], axis=-1))
@@ -329,7 +409,7 @@ def _daniilidis(RA, tA, RB, tB):
     RX = se3._quat_to_matrix(q)
     qc = q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
     t = 2.0 * (_quat_mul_R(qc) @ qd)[1:]  # 2 q' q*
-    return RX, t
+    return RX, t, jnp.array(True)
 
 
 _AXXB = {
@@ -400,7 +480,9 @@ def _shah(RA, tA, RB, tB):
     RY = _normalise_rot(v.reshape(3, 3).T)
     RZ = _normalise_rot((T @ v).reshape(3, 3).T)
     tY, tZ = _rw_translation(RA, tA, RB, tB, RY, RZ)
-    ok = w[-2] < ((1.0 - 1e-9) * K) ** 2
+    # The top eigenvector is determined to ~eps K^2 / gap: the gap must exceed sqrt(eps) K^2
+    # (a repeated top singular value, e.g. at 180-degree motion sets, has none).
+    ok = K**2 - w[-2] > _eps(RA.dtype) ** 0.5 * K**2
     return RY, tY, RZ, tZ, ok
 
 
@@ -429,7 +511,39 @@ def _li(RA, tA, RB, tB):
 # --------------------------------------------------------------------------- #
 
 
-def _hand_eye_single(T_R_E, T_C_M, method):
+def _predicted_error(method, s1, L, eps):
+    """The predicted rounding error of ``method``'s answer (rad and m) for motions of
+    spread ``s1`` (rad) and translation scale ``L`` (m), in precision ``eps``."""
+    c = _COND[method][0 if eps >= _eps(np.float32) else 1]
+    s1 = jnp.maximum(s1, jnp.finfo(s1.dtype).tiny)
+    return c * eps * ((1.0 + L) / s1) ** 3
+
+
+def _conditioning(T_R_E, T_C_M, method):
+    """(w, ok, predicted error): the pair weights for the pair-sign methods and the flag of
+    the motion set's conditioning for ``method`` (see the module docstring)."""
+    dt = T_R_E.dtype
+    eps = _eps(dt)
+    wA, vA = _pair_quat(T_R_E[:, :3, :3])
+    wB, vB = _pair_quat(_after(T_C_M[:, :3, :3], wA))
+    if method in _PAIR_SIGN:
+        keep = (jnp.abs(wA) > eps**0.5) & (jnp.abs(wB) > eps**0.5)
+    else:
+        keep = None
+    sA = _spread(vA, keep)
+    sB = _spread(_after(vB, sA), keep)
+    s1 = jnp.minimum(sA[0], sB[0])
+    t = jnp.concatenate([T_R_E[:, :3, 3], T_C_M[:, :3, 3]])
+    L = jnp.max(jnp.abs(t))
+    err = _predicted_error(method, s1, L, eps)
+    ok = (err <= eps**0.5) & jnp.isfinite(err)
+    w = jnp.ones_like(wA) if keep is None else keep.astype(dt)
+    return _after(w, sB), ok, err
+
+
+def _hand_eye_single(T_R_E, T_C_M, method, raw=False):
+    """One problem: (T_C_R, T_E_M, valid), or with ``raw`` the unmasked answer, the flag
+    and the predicted error (for benchmarks/hand_eye_conditioning.py)."""
     dt = T_R_E.dtype
     K = T_R_E.shape[0]
     eye = jnp.eye(4, dtype=dt)
@@ -437,26 +551,28 @@ def _hand_eye_single(T_R_E, T_C_M, method):
         return eye, eye, jnp.array(False)
     ok_in = _rigid(T_R_E) & _rigid(T_C_M)
     T_R_E, T_C_M = _sanitize_T(T_R_E), _sanitize_T(T_C_M)
-    ok_A = _axis_ok(T_R_E[:, :3, :3])
-    ok = ok_in & ok_A & _axis_ok(_after(T_C_M[:, :3, :3], ok_A))
+    w, ok, err = _conditioning(T_R_E, T_C_M, method)
+    ok = ok & ok_in
     T_R_E, T_C_M = _after((T_R_E, T_C_M), ok)
     if method in _AXXB:
         RA, tA = _rel(T_R_E)
         RB, tB = _rel(T_C_M)
-        RX, tX = _AXXB[method](RA, tA, RB, tB)
+        RX, tX, ok_m = _AXXB[method](RA, tA, RB, tB, w)
         T_R_C = se3._make(RX, tX)
         T_C_R = se3._inverse(T_R_C)
         T_E_M = _chordal_mean(_rigid_mm(_rigid_mm(se3._inverse(T_R_E), T_R_C), T_C_M))
     else:
         args = (T_C_M[:, :3, :3], T_C_M[:, :3, 3], T_R_E[:, :3, :3], T_R_E[:, :3, 3])
         if method == "shah":
-            RY, tY, RZ, tZ, ok_s = _shah(*args)
-            ok = ok & ok_s
+            RY, tY, RZ, tZ, ok_m = _shah(*args)
         else:
             RY, tY, RZ, tZ = _li(*args)
+            ok_m = jnp.array(True)
         T_C_R = se3._make(RZ, tZ)
         T_E_M = se3._inverse(se3._make(RY, tY))
-    ok = ok & jnp.all(jnp.isfinite(T_C_R)) & jnp.all(jnp.isfinite(T_E_M))
+    ok = ok & ok_m & jnp.all(finite_p(T_C_R)) & jnp.all(finite_p(T_E_M))
+    if raw:
+        return T_C_R, T_E_M, ok, err
     return jnp.where(ok, T_C_R, eye), jnp.where(ok, T_E_M, eye), ok
 
 
@@ -465,6 +581,13 @@ def _hand_eye(T_R_E, T_C_M, method="tsai"):
     """Batched hand-eye without input checks: (T_C_R, T_E_M, valid)."""
     f = functools.partial(_hand_eye_single, method=method)
     return jnp.vectorize(f, signature="(k,4,4),(k,4,4)->(4,4),(4,4),()")(T_R_E, T_C_M)
+
+
+@functools.partial(jax.jit, static_argnames=("method",))
+def _hand_eye_raw(T_R_E, T_C_M, method="tsai"):
+    """``_hand_eye`` without the placeholders: (T_C_R, T_E_M, valid, predicted error)."""
+    f = functools.partial(_hand_eye_single, method=method, raw=True)
+    return jnp.vectorize(f, signature="(k,4,4),(k,4,4)->(4,4),(4,4),(),()")(T_R_E, T_C_M)
 
 
 def _pose_residual(T_C_R, T_R_E, T_E_M, T_C_M, scale):
@@ -584,6 +707,10 @@ def calibrate_multi(T_C_E, T_R_E, points_E=None, weights=None, *, method="points
     * ``"chordal"``: chordal L2 mean of ``T_C_R_k = T_C_E_k inv(T_R_E_k)``: SVD projection of
       the (weighted) sum of rotations, (weighted) mean of translations; pose weight
       ``mean_i w_ki``. ``points_E`` is not needed.
+
+    ``valid`` is False (identity placeholder) where a pose fails ``_checks.transform_p``,
+    ``points_E`` or ``weights`` are not finite, all weights are 0, the points are degenerate
+    (``"points"``) or the result is not finite; eagerly, bad input raises ``ValueError``.
     """
     if method not in _MULTI_METHODS:
         raise ValueError(f"method: expected one of {_MULTI_METHODS}, got {method!r}")
@@ -630,8 +757,12 @@ def hand_eye(T_R_E, T_C_M, method="tsai"):
       Kronecker SVD then translation least squares) and ``li`` (2010, one linear system
       in both rotations and translations, rotations re-orthonormalised).
 
-    ``valid`` is False (identity placeholders) for non-finite or non-rigid input, K < 3,
-    or motions without two non-parallel rotation axes.
+    ``valid`` is False (identity placeholders) where an input pose fails
+    ``_checks.transform_p`` (non-finite, not rigid within the dtype's tolerance, last row not
+    (0, 0, 0, 1)), K < 3, the motion set is too ill-conditioned for ``method`` in the
+    input's precision (module docstring: fewer than two rotation axes, motions too small,
+    180-degree pairs for the sign-reading methods, R_X near 180 degrees for tsai), or the
+    result is not finite. On noise-free data a valid answer is right to ~sqrt(eps) (rad, m).
     """
     if method not in HAND_EYE_METHODS:
         raise ValueError(f"method: expected one of {HAND_EYE_METHODS}, got {method!r}")
@@ -647,10 +778,15 @@ def refine(T_R_E, T_C_M, T_C_R, T_E_M, *, iters: int = 10, rot_scale: float = 1.
     Minimises ``sum_k rot_scale^2 ||R_pred_k - R_C_M_k||_F^2 + ||t_pred_k - t_C_M_k||^2``
     with ``T_pred_k = T_C_R @ T_R_E_k @ T_E_M``, over 12 parameters (left se(3) increment
     on ``T_C_R``, right increment on ``T_E_M``), ``iters`` damped Gauss-Newton steps
-    (a step is kept only if it lowers the cost). ``rot_scale`` is in metres.
+    (a step is kept only if it lowers the cost). ``rot_scale`` (metres, finite, > 0) and
+    ``iters`` (int >= 0) are static; a bad value raises ``ValueError`` naming it.
+
+    ``valid`` is False (identity placeholders) where any input pose fails
+    ``_checks.transform_p`` (non-finite, not rigid, last row not (0, 0, 0, 1)) or the result
+    is not finite. It says nothing about convergence: check the residual for that.
     """
-    if not isinstance(iters, int | np.integer) or isinstance(iters, bool) or iters < 0:
-        raise ValueError(f"iters: expected a non-negative int, got {iters!r}")
+    iters = check_int("iters", iters, minimum=0)
+    rot_scale = check_real("rot_scale", rot_scale, positive=True)
     T_R_E = _poses("T_R_E", T_R_E, min_k=1)
     T_C_M = _poses("T_C_M", T_C_M, T_R_E.shape[-3])
     T_C_R = se3._as_float(check_transform("T_C_R", T_C_R))

@@ -302,22 +302,29 @@ def test_quaternion_sign_flips(data, results):
 
 @pytest.mark.parametrize("use_jit", [False, True])
 def test_pair_axes_match_scipy(use_jit):
-    """The bilinear pair axes equal 2 q_xyz of R_j R_i^T (scipy) up to sign, pairs i < j in
-    the order of ``_rel``; the axis flag equals the flag computed from scipy's axes."""
+    """The bilinear pair quaternions (w, 2 q_xyz) equal scipy's of R_j R_i^T up to a common
+    sign, pairs i < j in the order of ``_rel``; the spread (s1, s2) equals numpy's singular
+    values of the axes, and s1 is 0 for rotations about one axis."""
     rng = np.random.default_rng(7)
     R = Rotation.random(K, random_state=rng).as_matrix()
-    f = jax.jit(he._pair_axes) if use_jit else he._pair_axes
+    f = jax.jit(he._pair_quat) if use_jit else he._pair_quat
+    g = jax.jit(he._spread) if use_jit else he._spread
     with jax.enable_x64(True):
-        a = np.asarray(f(jnp.asarray(R)))
+        w, a = (np.asarray(x) for x in f(jnp.asarray(R)))
         pairs = [(i, i + d) for d in range(1, K) for i in range(K - d)]
-        ref = np.stack([2 * Rotation.from_matrix(R[j] @ R[i].T).as_quat()[:3] for i, j in pairs])
+        q = np.stack([Rotation.from_matrix(R[j] @ R[i].T).as_quat() for i, j in pairs])
+        ref = 2 * q[:, :3]
         chex.assert_shape(a, (K * (K - 1) // 2, 3))
-        np.testing.assert_allclose(np.abs(a), np.abs(ref), atol=1e-12)
-        np.testing.assert_allclose(np.sum(a * ref, -1) ** 2, np.sum(ref * ref, -1) ** 2, atol=1e-12)
-        assert bool(he._axis_ok(jnp.asarray(R))) == bool(he._axis_spread_ok(jnp.asarray(ref)))
-        # All rotations about one axis: flagged.
+        sign = np.sign(w * q[:, 3])
+        np.testing.assert_allclose(w, sign * q[:, 3], atol=1e-12)
+        np.testing.assert_allclose(a, sign[:, None] * ref, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(he._pair_axes(jnp.asarray(R))), a, atol=0)
+        s1, s2 = (float(x) for x in g(jnp.asarray(a)))
+        sv = np.linalg.svd(ref / np.sqrt(len(pairs)), compute_uv=False)
+        np.testing.assert_allclose([s1, s2], sv[1::-1], rtol=1e-10)
+        # All rotations about one axis: no spread.
         Rz = Rotation.from_rotvec(np.outer(rng.uniform(-2, 2, K), [0, 0, 1])).as_matrix()
-        assert not bool(he._axis_ok(jnp.asarray(Rz)))
+        assert float(g(f(jnp.asarray(Rz))[1])[0]) < 1e-7
 
 
 @pytest.mark.parametrize("use_jit", [False, True])
