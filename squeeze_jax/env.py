@@ -23,11 +23,24 @@ limit is not observable, so it is a pure truncation and a learner must bootstrap
 Observation (13): ``[pose6(T_R_E), pose6(T_C_E_hat), n / max_steps]``, scaled (see
 ``EnvConfig``). Euler angles are taken on the branch nearest a fixed reference, so the
 observation is continuous over the workspace (ry near 180° would otherwise wrap).
+
+Validity. An action is an integer scalar in [0, 12]. Called eagerly, ``step`` and ``move``
+raise a ``ValueError`` naming ``action`` for anything else (-1, 13, 2.7, an array), and
+naming the field for a state that is not usable (``state.q`` non-finite or outside the
+joint limits, non-finite ``state.pose6_cmd``, ``state.T_R_E``, ``state.T_C_E_hat``, NaN
+``state.add_0`` / ``state.add_n``). Under ``jit`` / ``vmap`` (how the trainer calls them)
+the dtype and shape of the action are static and still raise; an out-of-range action is
+a refused move (no motion, no new image, no stop): ``info["infeasible"]`` is True and
+``info["action_valid"]`` False. A state that is not usable is replaced by a finite one at
+home with an invalid estimate (identity, ADD +inf): the step moves nothing and gives
+``info["valid"] = False``, ``info["infeasible"] = True`` (for a move), finite outputs.
+The environment follows the scene's dtype whether or not ``jax_enable_x64`` is set.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -38,6 +51,7 @@ from flax import struct
 
 from squeeze_jax import estimators as estimators_lib
 from squeeze_jax import kinematics, sampling, se3, validity
+from squeeze_jax._checks import check_finite, finite_p, is_concrete
 from squeeze_jax.metrics import _add
 from squeeze_jax.reward import reward as reward_fn
 from squeeze_jax.scene import Scene, load_scene
@@ -202,6 +216,43 @@ def continuous_rpy(R, ref):
     return jnp.where(pick_a[..., None], a, b)
 
 
+def _action(action):
+    """``(action as int32, in range)``: the boundary of ``step`` and ``move``.
+
+    Eagerly: a ``ValueError`` naming ``action`` unless it is an integer scalar in
+    [0, NUM_ACTIONS). Under tracing the dtype and the shape are static and checked the same
+    way; the range becomes the traced flag (True for a concrete, checked action).
+    """
+    want = f"an integer scalar in [0, {NUM_ACTIONS - 1}]"
+    if isinstance(action, bool | np.bool_) or action is None or isinstance(action, str | bytes):
+        raise ValueError(f"action: expected {want}, got {action!r}")
+    if isinstance(action, numbers.Integral):
+        if not 0 <= action < NUM_ACTIONS:
+            raise ValueError(f"action: expected {want}, got {action}")
+        return jnp.asarray(action, jnp.int32), True
+    if isinstance(action, numbers.Real):
+        raise ValueError(f"action: expected {want}, got the float {action!r}")
+    dtype, shape = getattr(action, "dtype", None), getattr(action, "shape", None)
+    if dtype is None or shape is None:
+        try:
+            a = np.asarray(action)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"action: expected {want}, got {type(action).__name__}") from e
+        dtype, shape = a.dtype, a.shape
+    if not np.issubdtype(np.dtype(dtype), np.integer):
+        raise ValueError(f"action: expected {want}, got dtype {np.dtype(dtype)}")
+    if tuple(shape) != ():
+        raise ValueError(f"action: expected {want}, got shape {tuple(shape)}")
+    if is_concrete(action):
+        v = int(np.asarray(action))
+        if not 0 <= v < NUM_ACTIONS:
+            raise ValueError(f"action: expected {want}, got {v}")
+        return jnp.asarray(action, jnp.int32), True
+    a = jnp.asarray(action)
+    ok = (a >= 0) & (a < NUM_ACTIONS)
+    return jnp.where(ok, a, STOP).astype(jnp.int32), ok
+
+
 def _resolve_estimator(cfg: EnvConfig):
     if isinstance(cfg.estimator, str):
         est = estimators_lib.make(cfg.estimator, cfg.estimator_seed, **dict(cfg.estimator_params))
@@ -227,8 +278,9 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
     deltas = np.zeros((NUM_ACTIONS, 6), np.float32)
     for a in range(12):
         deltas[a, a // 2] = (step_t if a < 6 else step_r) * (1.0 if a % 2 == 0 else -1.0)
-    deltas = jnp.asarray(deltas)
     dtype = scene.q_low.dtype
+    deltas = jnp.asarray(deltas)
+    centre, half = jnp.asarray(centre, dtype), jnp.asarray(half, dtype)
     limit_is_terminal = cfg.time_limit == "terminal" or (
         cfg.time_limit == "auto" and cfg.include_step
     )
@@ -239,7 +291,7 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         p_C = jnp.concatenate([T_hat[:3, 3], continuous_rpy(T_hat[:3, :3], ref_C)])
         if cfg.normalize_obs:
             p_R = (p_R - centre) / half
-            p_C = p_C - jnp.concatenate([jnp.zeros(3), jnp.asarray(ref_C, dtype)])
+            p_C = p_C - jnp.concatenate([jnp.zeros(3, dtype), jnp.asarray(ref_C, dtype)])
         parts = [p_R, p_C]
         if cfg.include_step:
             parts.append((state.n / cfg.max_steps)[None])
@@ -259,7 +311,8 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
 
     def _estimate(key, q, T_R_E):
         T_hat, ok = estimate(key, scene, q)
-        ok = ok & jnp.all(jnp.isfinite(T_hat))
+        T_hat = jnp.asarray(T_hat).astype(dtype)
+        ok = jnp.asarray(ok, bool) & finite_p(T_hat, 2)
         T_hat = jnp.where(ok, T_hat, jnp.eye(4, dtype=dtype))  # finite placeholder
         return T_hat, ok, reward_add(T_R_E, T_hat, ok)
 
@@ -278,7 +331,7 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         T0 = kinematics._fk(scene, q0)
         init = (
             key,
-            jnp.array(0),
+            jnp.array(0, jnp.int32),
             q0,
             jnp.zeros(6, dtype),
             T0,
@@ -300,22 +353,70 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         T = se3._make(R, state.T_R_E[:3, 3] + d[:3])
         return jnp.concatenate([T[:3, 3], continuous_rpy(R, ref_R)]), T
 
-    def move(state: EnvState, action) -> Move:
-        action = jnp.asarray(action, jnp.int32)
+    T_home = kinematics._fk(scene, scene.q_home)
+    pose6_home = jnp.concatenate([T_home[:3, 3], continuous_rpy(T_home[:3, :3], ref_R)])
+    inf = jnp.asarray(jnp.inf, dtype)
+
+    def _check_state(state: EnvState):
+        """Eagerly (concrete state): a ``ValueError`` naming the unusable field."""
+        if not is_concrete(state.q, state.pose6_cmd, state.T_R_E, state.T_C_E_hat):
+            return
+        kinematics.check_q(scene, state.q, "state.q")
+        for name in ("pose6_cmd", "T_R_E", "T_C_E_hat"):
+            check_finite(f"state.{name}", getattr(state, name))
+        for name in ("add_0", "add_n"):
+            if is_concrete(getattr(state, name)) and np.any(np.isnan(getattr(state, name))):
+                raise ValueError(f"state.{name}: is NaN")
+
+    def _sanitize_state(state: EnvState):
+        """``(state, usable)``: an unusable state (only possible under tracing) becomes a
+        finite one at home with an invalid estimate."""
+        ok = (
+            kinematics.within_limits(scene, state.q)
+            & finite_p(state.pose6_cmd, 1)
+            & finite_p(state.T_R_E, 2)
+            & finite_p(state.T_C_E_hat, 2)
+            & ~jnp.isnan(state.add_0)
+            & ~jnp.isnan(state.add_n)
+        )
+        pick = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
+        clean = state.replace(
+            q=pick(state.q, scene.q_home),
+            pose6_cmd=pick(state.pose6_cmd, pose6_home),
+            T_R_E=pick(state.T_R_E, T_home),
+            T_C_E_hat=pick(state.T_C_E_hat, jnp.eye(4, dtype=dtype)),
+            est_valid=state.est_valid & ok,
+            add_0=pick(state.add_0, inf),
+            add_n=pick(state.add_n, inf),
+        )
+        return clean, ok
+
+    def _move(state: EnvState, action, action_ok, state_ok) -> Move:
         is_stop = action == STOP
         pose6, T_target = _target(state, action)
         res = kinematics._ik(scene, state.q, T_target, cfg.ik_iters)
         feasible = res.ok & validity._validity(scene, res.q, 0.0, 10.0).valid
+        feasible = feasible & action_ok & state_ok
         moved = feasible & ~is_stop
         q = jnp.where(moved, res.q, state.q)
         T_R_E = jnp.where(moved, kinematics._fk(scene, res.q), state.T_R_E)
         pose6 = jnp.where(moved, pose6, state.pose6_cmd)
         return Move(q, T_R_E, pose6, feasible, moved)
 
+    def move(state: EnvState, action) -> Move:
+        """Where ``action`` takes the arm (kinematics only). Refused (``feasible`` False,
+        nothing moves) for an out-of-range traced action or an unusable traced state."""
+        action, action_ok = _action(action)
+        _check_state(state)
+        state, state_ok = _sanitize_state(state)
+        return _move(state, action, action_ok, state_ok)
+
     def step(key, state: EnvState, action):
-        action = jnp.asarray(action, jnp.int32)
-        is_stop = action == STOP
-        q, T_R_E, pose6, feasible, moved = move(state, action)
+        action, action_ok = _action(action)
+        _check_state(state)
+        state, state_ok = _sanitize_state(state)
+        is_stop = action_ok & (action == STOP)
+        q, T_R_E, pose6, feasible, moved = _move(state, action, action_ok, state_ok)
         T_new, ok_new, add_new = _estimate(key, q, T_R_E)
         # A stop (or a refused move) keeps the pose; only a move takes a new image.
         T_hat = jnp.where(moved, T_new, state.T_C_E_hat)
@@ -343,6 +444,7 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
             "T_C_E_hat": T_hat,
             "valid": est_valid,
             "infeasible": ~feasible & ~is_stop,
+            "action_valid": jnp.asarray(action_ok),
             "terminated": terminated,
             "truncated": truncated,
         }

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from squeeze_jax import camera, kinematics, se3, solvers, validity
+from squeeze_jax._checks import finite_p
 from squeeze_jax.scene import Scene
 
 __all__ = [
@@ -163,10 +164,28 @@ class Estimator:
     solve: Callable = dataclasses.field(repr=False)  # (scene, q, measurement) -> (T, valid)
 
     def single(self, key, scene: Scene, q):
-        """Unbatched, unchecked estimate for one configuration (6,), for use inside jit."""
-        return self.solve(scene, q, self.measure(key, scene, q))
+        """Unbatched estimate for one configuration (6,), for use inside jit (the env's).
+
+        ``valid`` is the family's own test (PnP converged, enough points, marker seen...)
+        AND the joints are finite and inside their limits AND the estimate is finite.
+        Joints that are not valid are measured at home (so no NaN enters the solvers) and
+        give the identity; so does a non-finite estimate. Where only the family's test
+        fails, the estimate is the solver's own (finite) output, flagged invalid.
+        """
+        q = jnp.asarray(q, scene.q_low.dtype)
+        q_ok = kinematics.within_limits(scene, q)
+        q = jnp.where(q_ok, q, scene.q_home)
+        T, valid = self.solve(scene, q, self.measure(key, scene, q))
+        T = T.astype(scene.q_low.dtype)
+        keep = q_ok & finite_p(T, 2)
+        return jnp.where(keep, T, jnp.eye(4, dtype=T.dtype)), valid & keep
 
     def __call__(self, key, scene: Scene, q):
+        """Estimates ``(T_C_E_hat (..., 4, 4), valid (...,))`` for joints ``q`` (..., 6).
+
+        Eagerly, non-finite or out-of-limit ``q`` raises a ``ValueError``; under ``jit``
+        they give ``valid = False`` and the identity (see ``single``).
+        """
         q = kinematics.check_q(scene, q)
         batch = q.shape[:-1]
         n = int(np.prod(batch, dtype=int))
@@ -193,9 +212,11 @@ def _fourier_field(key, n_in: int, n_out: int, n_features: int):
     """Parameters of a smooth random field R^n_in -> R^n_out with unit rms per output
     (random Fourier features of a unit-length squared-exponential kernel)."""
     k1, k2, k3 = jax.random.split(key, 3)
-    omega = jax.random.normal(k1, (n_features, n_in))
-    phase = jax.random.uniform(k2, (n_features,), minval=0.0, maxval=2 * np.pi)
-    weight = jax.random.normal(k3, (n_features, n_out)) * np.sqrt(2.0 / n_features)
+    # float32 whatever jax_enable_x64 says, so a seed gives the same field either way.
+    f32 = jnp.float32
+    omega = jax.random.normal(k1, (n_features, n_in), f32)
+    phase = jax.random.uniform(k2, (n_features,), f32, minval=0.0, maxval=2 * np.pi)
+    weight = jax.random.normal(k3, (n_features, n_out), f32) * float(np.sqrt(2.0 / n_features))
     return omega, phase, weight
 
 
@@ -250,6 +271,7 @@ def _corner_self_hidden(T_C_E, keypoints_E):
     signs = np.stack([(idx >> 2) & 1, (idx >> 1) & 1, idx & 1], -1) * 2.0 - 1.0  # (8, 3)
     p_C = se3._transform_points(T_C_E, keypoints_E[:8])  # (8, 3)
     # Face normal of axis j on the corner's side: sign_j * column j of R_C_E.
+    signs = jnp.asarray(signs, T_C_E.dtype)
     n_C = signs[:, :, None] * T_C_E[:3, :3].T[None, :, :]  # (8, 3 faces, 3)
     facing = jnp.einsum("kfi,ki->kf", n_C, p_C) < 0
     hidden = ~jnp.any(facing, axis=-1)
@@ -310,7 +332,9 @@ def _make_depth(seed: int, p: DepthParams):
         visible = (cos_inc > p.min_cos_incidence) & ~occluded
         visible = visible & camera.in_image(uv, z, scene.image_size)
         grow = (1.0 + p.incidence_gain * (1.0 - cos_inc)) * z**2  # z in metres, at 1 m -> 1
-        dz = p.depth_bias_m * grow + p.depth_sigma_m * grow * jax.random.normal(key, z.shape)
+        dz = p.depth_bias_m * grow + p.depth_sigma_m * grow * jax.random.normal(
+            key, z.shape, z.dtype
+        )
         p_hat = p_C * ((z + dz) / jnp.maximum(z, 1e-6))[:, None]
         return {"points_C": p_hat, "weights": visible.astype(z.dtype)}
 
@@ -331,7 +355,7 @@ def _make_zero_shot(seed: int, p: ZeroShotParams):
     def measure(key, scene: Scene, q):
         # Needs the gripper in the image (a segmentation mask) like FoundationPose.
         seen = validity._in_view(scene, kinematics._fk(scene, q), 0.0)
-        return {"noise": jax.random.normal(key, (6,)), "seen": seen}
+        return {"noise": jax.random.normal(key, (6,), scene.q_low.dtype), "seen": seen}
 
     def solve(scene: Scene, q, m):
         T_C_E = scene.T_C_R @ kinematics._fk(scene, q)
@@ -361,7 +385,7 @@ def _make_marker(seed: int, p: MarkerParams):
     # (what remains after intrinsic calibration) and the plate's mounting error on the tool.
     k_dist, k_mount = jax.random.split(jax.random.PRNGKey(seed))
     distortion = _fourier_field(k_dist, 2, 2, 16)
-    mount = jax.random.normal(k_mount, (6,))
+    mount = jax.random.normal(k_mount, (6,), jnp.float32)
     T_mount = se3._make(
         se3._exp_so3(p.mount_error_deg * _DEG * mount[:3]), p.mount_error_m * mount[3:]
     )  # true plate pose in the nominal plate frame

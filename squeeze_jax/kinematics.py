@@ -6,9 +6,11 @@ The hot path is a closed-form product over the 6 hinge joints (``Scene.T_parent`
 
 All functions take any leading batch shape, are pure, and work under ``jax.jit`` and
 ``jax.vmap``. At the Python boundary, concrete inputs are checked (shape, NaN/inf, joint
-limits) and a ``ValueError`` names the bad argument; under tracing a ``with_valid`` flag
-is returned instead and non-finite joints are replaced by the home configuration so no NaN
-leaves the function.
+limits, rigid targets, integer/real parameters) and a ``ValueError`` names the bad
+argument. Under tracing nothing can raise: ``fk``, ``fk_marker`` and ``jacobian`` return a
+``with_valid`` flag (False for non-finite or out-of-limit joints, ``squeeze_jax._checks.
+in_range_p``) and ``ik`` an ``ok`` flag that ANDs the validity of its inputs; non-finite
+joints are replaced by the home configuration so no NaN leaves the function.
 """
 
 from __future__ import annotations
@@ -21,7 +23,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from squeeze_jax import se3
-from squeeze_jax._checks import check_finite, check_shape, check_transform, concrete_numpy
+from squeeze_jax._checks import (
+    check_broadcast,
+    check_finite,
+    check_int,
+    check_real,
+    check_shape,
+    check_transform,
+    concrete_numpy,
+    in_range_p,
+    transform_p,
+)
 from squeeze_jax.scene import Scene
 
 __all__ = [
@@ -61,10 +73,9 @@ def check_q(scene: Scene, q, name: str = "q"):
 
 
 def within_limits(scene: Scene, q) -> jnp.ndarray:
-    """(...,) bool: every joint finite and within its limits."""
+    """(...,) bool: every joint finite and within its limits (``in_range_p``, 1e-6 rad)."""
     q = jnp.asarray(q)
-    ok = (q >= scene.q_low - _LIMIT_TOL) & (q <= scene.q_high + _LIMIT_TOL) & jnp.isfinite(q)
-    return jnp.all(ok, axis=-1)
+    return jnp.asarray(in_range_p(q, scene.q_low, scene.q_high, _LIMIT_TOL, event_ndim=1))
 
 
 def _sanitize_q(scene: Scene, q):
@@ -129,7 +140,8 @@ def fk(scene: Scene, q, *, with_valid: bool = False):
     """Pose T_R_E (..., 4, 4) of the tool frame in the robot base for joints q (..., 6).
 
     With ``with_valid=True`` returns ``(T_R_E, valid)`` where ``valid`` (...,) is False for
-    joints outside the limits or non-finite (those are evaluated at home instead).
+    joints outside the limits or non-finite (only possible under ``jit``: eagerly they
+    raise); non-finite joints are evaluated at home, so ``T_R_E`` is always finite.
     """
     q = check_q(scene, q)
     valid = within_limits(scene, q)
@@ -138,7 +150,8 @@ def fk(scene: Scene, q, *, with_valid: bool = False):
 
 
 def fk_marker(scene: Scene, q, *, with_valid: bool = False):
-    """Pose T_R_M (..., 4, 4) of the ArUco marker frame in the robot base."""
+    """Pose T_R_M (..., 4, 4) of the ArUco marker frame in the robot base (``with_valid``
+    as in ``fk``)."""
     q = check_q(scene, q)
     valid = within_limits(scene, q)
     T = _fk_marker(scene, _sanitize_q(scene, q))
@@ -198,10 +211,17 @@ def _pose_and_jacobian(scene: Scene, q):
     return T, jnp.swapaxes(J, -1, -2)
 
 
-def jacobian(scene: Scene, q):
-    """Geometric Jacobian (..., 6, 6) of the tool frame: [linear; angular] in R."""
+def jacobian(scene: Scene, q, *, with_valid: bool = False):
+    """Geometric Jacobian (..., 6, 6) of the tool frame: [linear; angular] in R.
+
+    With ``with_valid=True`` returns ``(J, valid)``; ``valid`` (...,) is False for joints
+    outside the limits or non-finite (under ``jit``; eagerly they raise), where ``J`` is
+    the (finite) Jacobian at the sanitized joints (non-finite ones at home).
+    """
     q = check_q(scene, q)
-    return _pose_and_jacobian(scene, _sanitize_q(scene, q))[1]
+    valid = within_limits(scene, q)
+    J = _pose_and_jacobian(scene, _sanitize_q(scene, q))[1]
+    return (J, valid) if with_valid else J
 
 
 class IKResult(NamedTuple):
@@ -235,7 +255,7 @@ def _ik(
     damping=IK_DAMPING,
 ):
     """Levenberg-Marquardt with accept/reject on the weighted pose residual."""
-    w = jnp.concatenate([jnp.ones(3), jnp.full(3, rot_weight)]).astype(q0.dtype)
+    w = jnp.concatenate([jnp.ones(3, q0.dtype), jnp.full(3, rot_weight, q0.dtype)])
 
     def cost_of(q):
         T, J = _pose_and_jacobian(scene, q)
@@ -290,22 +310,43 @@ def ik(
     iterations (jit-friendly), steps clipped to the joint limits and rejected when they
     do not lower the cost. ``q0`` (..., 6) broadcasts against the target batch (..., 4, 4).
 
-    Returns ``(q, ok)``, or ``IKResult(q, ok, pos_err, rot_err)`` with ``full_output``;
-    ``ok`` is True where the solution is within ``pos_tol`` metres and ``rot_tol`` radians
-    (defaults 0.1 mm, 0.05°). A target with NaN gives ``ok = False`` inside ``jit`` (finite
-    ``q``).
+    Returns ``(q, ok)``, or ``IKResult(q, ok, pos_err, rot_err)`` with ``full_output``.
+    ``ok`` is True exactly where ``q`` is a solution: within the joint limits, within
+    ``pos_tol`` metres and ``rot_tol`` radians of the target (defaults 0.1 mm, 0.05°),
+    for a valid target. Eagerly a bad argument raises a ``ValueError`` naming it (``q0``
+    non-finite or outside the limits, a target that is not a finite rigid transform,
+    batch shapes that do not broadcast, ``iters`` not an integer >= 1, ``pos_tol``,
+    ``rot_tol``, ``rot_weight``, ``damping`` not finite and > 0). Under ``jit``:
+
+    * a target that is not a finite rigid transform (``transform_p``: a scaled or
+      reflected rotation block, a bad last row, NaN/inf) gives ``ok = False``,
+      ``pos_err = rot_err = +inf`` and a finite ``q`` (solved toward the identity);
+    * a ``q0`` outside the limits starts from ``q0`` clipped into them and a non-finite
+      ``q0`` joint from home; ``ok`` then says whether the returned ``q`` is a solution
+      (the errors are those of ``q``).
     """
     q0 = check_q(scene, q0, "q0")
     T_R_E_target = check_transform("T_R_E_target", T_R_E_target)
-    if iters < 1:
-        raise ValueError(f"iters: must be >= 1, got {iters}")
+    iters = check_int("iters", iters, minimum=1)
+    pos_tol = check_real("pos_tol", pos_tol, positive=True)
+    rot_tol = check_real("rot_tol", rot_tol, positive=True)
+    rot_weight = check_real("rot_weight", rot_weight, positive=True)
+    damping = check_real("damping", damping, positive=True)
+    batch = check_broadcast({"q0": q0.shape[:-1], "T_R_E_target": T_R_E_target.shape[:-2]})
     dtype = scene.q_low.dtype
     T_t = jnp.asarray(T_R_E_target, dtype=dtype)
-    T_t = jnp.where(jnp.isfinite(T_t), T_t, jnp.eye(4, dtype=dtype))
-    bad_target = ~jnp.all(jnp.isfinite(jnp.asarray(T_R_E_target)), axis=(-1, -2))
-    batch = jnp.broadcast_shapes(q0.shape[:-1], T_t.shape[:-2])
-    q0 = jnp.broadcast_to(_sanitize_q(scene, q0), batch + (6,))
+    target_ok = jnp.asarray(transform_p(T_t))
+    T_t = jnp.where(target_ok[..., None, None], T_t, jnp.eye(4, dtype=dtype))
+    q0 = jnp.clip(_sanitize_q(scene, q0), scene.q_low - _LIMIT_TOL, scene.q_high + _LIMIT_TOL)
+    q0 = jnp.broadcast_to(q0, batch + (6,))
     T_t = jnp.broadcast_to(T_t, batch + (4, 4))
+    target_ok = jnp.broadcast_to(target_ok, batch)
     res = _ik(scene, q0, T_t, iters, pos_tol, rot_tol, rot_weight, damping)
-    res = res._replace(ok=res.ok & ~jnp.broadcast_to(bad_target, batch))
+    inf = jnp.asarray(jnp.inf, res.pos_err.dtype)
+    res = IKResult(
+        res.q,
+        res.ok & target_ok,
+        jnp.where(target_ok, res.pos_err, inf),
+        jnp.where(target_ok, res.rot_err, inf),
+    )
     return res if full_output else (res.q, res.ok)

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from squeeze_jax import kinematics, se3, validity
+from squeeze_jax._checks import check_int, check_real
 from squeeze_jax.scene import Scene
 
 __all__ = ["PoseRanges", "PAPER_RANGES", "sample_pose6", "InitialPoses", "sample_initial"]
@@ -69,7 +70,14 @@ def _sample_one(scene, key, ranges, max_tries, ik_iters, clearance_m, margin_px)
         return key, p, q, T, ok, n + 1
 
     z6 = jnp.zeros(6, scene.q_low.dtype)
-    init = (key, z6, q_home, kinematics._fk(scene, q_home), jnp.array(False), jnp.array(0))
+    init = (
+        key,
+        z6,
+        q_home,
+        kinematics._fk(scene, q_home),
+        jnp.array(False),
+        jnp.array(0, jnp.int32),
+    )
     _, p, q, T, ok, n = jax.lax.while_loop(cond, body, init)
     return InitialPoses(q, T, p, ok, n)
 
@@ -88,14 +96,24 @@ def sample_initial(
     """Draw ``n`` valid initial configurations (jittable with ``n`` static).
 
     The rejected fraction is ``1 - n / tries.sum()``; ``ok`` is False where no valid pose
-    was found within ``max_tries`` candidates (then ``q`` is the last candidate).
+    was found within ``max_tries`` candidates (then ``q`` is the last candidate, finite and
+    within the limits). ``ok`` is the AND of IK's flag (converged, within the limits, a
+    finite rigid target) and ``validity`` (limits, no collision, in view) at ``q``.
+    Arguments are static and checked at once (``ValueError`` naming the argument).
     """
-    if n < 1:
-        raise ValueError(f"n: must be >= 1, got {n}")
-    if max_tries < 1:
-        raise ValueError(f"max_tries: must be >= 1, got {max_tries}")
-    lo, hi = np.asarray(ranges.low), np.asarray(ranges.high)
-    if lo.shape != (6,) or hi.shape != (6,) or np.any(hi < lo):
+    n = check_int("n", n, minimum=1)
+    max_tries = check_int("max_tries", max_tries, minimum=1)
+    ik_iters = check_int("ik_iters", ik_iters, minimum=1)
+    clearance_m = check_real("clearance_m", clearance_m)
+    margin_px = check_real("margin_px", margin_px)
+    try:
+        lo = np.asarray(ranges.low, dtype=float)
+        hi = np.asarray(ranges.high, dtype=float)
+    except (AttributeError, TypeError, ValueError) as e:
+        raise ValueError("ranges: need a PoseRanges of 6 lows and 6 highs") from e
+    if lo.shape != (6,) or hi.shape != (6,) or not np.all(np.isfinite(lo) & np.isfinite(hi)):
+        raise ValueError("ranges: need 6 finite lows and 6 finite highs")
+    if np.any(hi < lo):
         raise ValueError("ranges: need 6 lows <= 6 highs")
     keys = jax.random.split(key, n)
     one = lambda k: _sample_one(  # noqa: E731

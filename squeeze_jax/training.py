@@ -297,8 +297,27 @@ class Policy:
     def logits(self, obs):
         return self.networks.policy_apply(self.params, obs)
 
-    def act(self, obs, key, deterministic: bool = False):
-        return sac.select_action(self.logits(obs), key, deterministic)
+    def act(self, obs, key, deterministic: bool = False, *, with_valid: bool = False):
+        """Action(s) int32 (...,) for observations ``obs`` (..., obs_dim): a sample of the
+        policy, or its argmax if ``deterministic``.
+
+        Eagerly, ``obs`` of the wrong trailing size or holding NaN/inf raises a
+        ``ValueError`` naming ``obs``. Under ``jit`` a non-finite observation (or one so
+        large that the logits overflow) gives the stop action (``env.STOP``: a policy never
+        moves the arm on garbage) and, with ``with_valid=True``, ``(action, valid)`` with
+        ``valid`` (...,) False there.
+        """
+        from squeeze_jax._checks import check_finite, check_shape, finite_p
+        from squeeze_jax.env import STOP
+
+        obs = check_shape("obs", obs, (self.networks.obs_dim,))
+        check_finite("obs", obs)
+        ok = jnp.asarray(finite_p(obs, 1))
+        logits = self.logits(jnp.where(ok[..., None], obs, jnp.zeros((), obs.dtype)))
+        valid = ok & jnp.asarray(finite_p(logits, 1))
+        a = sac.select_action(logits, key, deterministic)
+        a = jnp.where(valid, a, jnp.asarray(STOP, a.dtype))
+        return (a, valid) if with_valid else a
 
 
 def load_policy(path) -> Policy:

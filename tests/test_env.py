@@ -178,3 +178,80 @@ def test_workspace_reward_points_score_the_calibration_over_the_workspace(scene)
     assert float(s_ee.add_0) < 0.5 * float(s.add_0)
     with pytest.raises(ValueError, match="reward_points"):
         make_env(EnvConfig(reward_points="gripper"))
+
+
+def test_step_and_move_reject_bad_actions_eagerly(env, fns):
+    """Issue 12: -1, 13, 100 (stay and re-measure), -100 (acted as 0), 2.7 (acted as 2) were
+    accepted; an action array raised a scan carry TypeError."""
+    state, _ = fns[0](jax.random.split(jax.random.PRNGKey(0), 8))
+    s = jax.tree_util.tree_map(lambda x: x[0], state)
+    for action in (-1, 13, 100, -100, 2.7, 2.0, np.float32(3.0), True, np.array([1, 2])):
+        with pytest.raises(ValueError, match="action: expected an integer scalar in"):
+            env.step(jax.random.PRNGKey(1), s, action)
+        with pytest.raises(ValueError, match="action: expected an integer scalar in"):
+            env.move(s, action)
+    for action in (None, "3", jnp.array(-1), np.int64(13), jnp.array([[3]])):
+        with pytest.raises(ValueError, match="action: expected an integer scalar in"):
+            env.step(jax.random.PRNGKey(1), s, action)
+
+
+def test_out_of_range_actions_under_jit_are_refused_moves(env, fns):
+    """A traced action outside [0, 12] does not act: no motion, no new image, no stop;
+    info["infeasible"] True and info["action_valid"] False. A float dtype fails at trace."""
+    reset, step = fns
+    keys = jax.random.split(jax.random.PRNGKey(4), 12)  # the shape `step` was compiled for
+    state, _ = reset(keys)
+    a = jnp.array([-1, 13, 100, -100, 2**31 - 1, -(2**31), 0, STOP, 1, 2, 3, 4], jnp.int32)
+    new, obs, r, done, info = step(keys, state, a)
+    bad = np.arange(12) < 6
+    assert info["action_valid"].tolist() == (~bad).tolist()
+    assert np.all(np.asarray(info["infeasible"])[bad])
+    for x, y in ((new.q, state.q), (new.T_C_E_hat, state.T_C_E_hat), (new.T_R_E, state.T_R_E)):
+        np.testing.assert_array_equal(np.asarray(x)[bad], np.asarray(y)[bad])
+    assert np.all(np.asarray(r)[bad] == 0) and not np.any(np.asarray(done)[bad])
+    assert not np.any(np.asarray(info["terminated"])[bad])
+    assert np.all(np.asarray(new.n) == 1)
+    assert not bool(info["infeasible"][6]) and bool(info["terminated"][7])  # +x moves, stop
+    chex.assert_tree_all_finite(obs)
+    with pytest.raises(ValueError, match="action: expected an integer scalar in .* dtype float"):
+        jax.jit(env.step)(keys[0], jax.tree_util.tree_map(lambda x: x[0], state), 2.7)
+
+
+def test_unusable_state_names_the_field_eagerly_and_flags_under_jit(env, fns):
+    """Issue 12: a NaN in state.q said "Q: contains 1500 NaN" (the depth registration's
+    points). Now a ValueError names state.q; under jit the step flags it with finite output."""
+    reset, step = fns
+    keys = jax.random.split(jax.random.PRNGKey(6), 12)  # the shape `step` was compiled for
+    state, _ = reset(keys)
+    s0 = jax.tree_util.tree_map(lambda x: x[0], state)
+    for bad, match in (
+        (s0.replace(q=s0.q.at[1].set(jnp.nan)), "state.q: contains 1 NaN"),
+        (s0.replace(q=s0.q.at[0].set(5.0)), "state.q: joint_1 = 5.0000 rad is outside"),
+        (s0.replace(T_R_E=s0.T_R_E.at[0, 3].set(jnp.inf)), "state.T_R_E: contains 1"),
+        (s0.replace(add_0=jnp.float32(jnp.nan)), "state.add_0: is NaN"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            env.step(keys[0], bad, 0)
+        with pytest.raises(ValueError, match=match.split(":")[0]):
+            env.move(bad, 0)
+    q = np.asarray(state.q).copy()
+    q[0, 1], q[1, 0], q[2] = np.nan, 5.0, np.inf
+    p6 = np.asarray(state.pose6_cmd).copy()
+    p6[3, 2] = np.nan
+    hat = np.asarray(state.T_C_E_hat).copy()
+    hat[4, 0, 0] = np.nan
+    bad = state.replace(q=jnp.asarray(q), pose6_cmd=jnp.asarray(p6), T_C_E_hat=jnp.asarray(hat))
+    a = jnp.array([0, 1, 2, STOP, 3, 4, 5, 6, 7, 8, 9, 10], jnp.int32)
+    new, obs, r, done, info = step(keys, bad, a)
+    chex.assert_tree_all_finite((obs, r, new.q, new.pose6_cmd, new.T_R_E, new.T_C_E_hat))
+    assert not np.any(np.asarray(info["valid"])[:5])
+    # The usable rows step exactly as they do in a batch without the bad ones.
+    ref = step(keys, state, a)
+    for x, y in zip(
+        jax.tree_util.tree_leaves((new, obs, r, done, info)), jax.tree_util.tree_leaves(ref)
+    ):
+        np.testing.assert_array_equal(np.asarray(x)[5:], np.asarray(y)[5:])
+    assert info["infeasible"][:5].tolist() == [True, True, True, False, True]
+    np.testing.assert_array_equal(np.asarray(new.q)[:5], np.broadcast_to(env.scene.q_home, (5, 6)))
+    assert not np.any(np.asarray(new.est_valid)[:5]) and np.all(np.isinf(info["add"][:5]))
+    assert float(r[3]) == -1.0  # a stop as the first action, as from a good state

@@ -139,3 +139,90 @@ def test_estimators_reject_bad_joints(scene):
     est = estimators.make("depth")
     with pytest.raises(ValueError, match="q: joint_1"):
         est(jax.random.PRNGKey(0), scene, np.array([3.0, 0, 0, 0, 0, 0]))
+
+
+def _bad_joint_rows(poses):
+    """(2, 6): a seen pose with joint_1 = 5 rad (outside its limits), and with a NaN."""
+    q = np.repeat(np.asarray(poses.q[:1]), 2, axis=0)
+    q[0, 0] = 5.0
+    q[1, 2] = np.nan
+    return jnp.asarray(q)
+
+
+@pytest.mark.parametrize("name", FAMILIES)
+def test_out_of_limit_and_nan_joints_give_invalid_and_the_identity_under_jit(
+    scene, poses, compiled, name
+):
+    """Issue 12: joint_1 = 5 rad gave valid=True (depth, marker); a NaN q gave a non-finite
+    estimate (depth, zero_shot). Now valid False and the identity, and eagerly a ValueError."""
+    q = _bad_joint_rows(poses)
+    T, valid = compiled(name)(jax.random.PRNGKey(0), q)
+    assert valid.tolist() == [False, False]
+    np.testing.assert_array_equal(T, np.broadcast_to(np.eye(4), (2, 4, 4)))
+    # (``__call__`` maps ``Estimator.single``, the env's estimate, which ANDs the flags.)
+    est = estimators.make(name)
+    with pytest.raises(ValueError, match="q: joint_1 = 5.0000 rad"):
+        est(jax.random.PRNGKey(0), scene, q[0])
+    with pytest.raises(ValueError, match="q: contains 1 NaN"):
+        est(jax.random.PRNGKey(0), scene, q[1])
+
+
+_X64_SCRIPT = r"""
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+import squeeze_jax as sj
+jax.config.update("jax_enable_x64", True)  # set by user code, after the import
+scene = sj.load_scene()
+q = jnp.asarray(np.array(json.loads(sys.argv[1]), np.float32))
+out = {}
+for name in ("keypoint", "depth", "zero_shot", "marker"):
+    est = sj.estimators.make(name)
+    T, v = jax.jit(lambda k, q, est=est: est(k, scene, q))(jax.random.PRNGKey(0), q)
+    out[name] = {"T": np.asarray(T).tolist(), "valid": np.asarray(v).tolist(),
+                 "dtype": str(T.dtype)}
+env = sj.make_env(sj.EnvConfig(estimator="zero_shot"), scene)
+s, obs = jax.jit(env.reset)(jax.random.PRNGKey(0))
+s1, obs1, r, done, info = jax.jit(env.step)(jax.random.PRNGKey(1), s, 0)
+leaves = jax.tree_util.tree_leaves((s1, obs1, r, info))
+out["env"] = {
+    "reset_ok": bool(s.reset_ok), "valid": bool(info["valid"]),
+    "infeasible": bool(info["infeasible"]),
+    "finite": all(bool(np.all(np.isfinite(np.asarray(x)))) for x in leaves
+                  if np.issubdtype(np.asarray(x).dtype, np.floating) and x is not info["add"]),
+    "dtypes": sorted({str(np.asarray(x).dtype) for x in jax.tree_util.tree_leaves(s1)}),
+    "moved": bool(np.any(np.asarray(s1.q) != np.asarray(s.q))),
+}
+print(json.dumps(out))
+"""
+
+
+def test_environment_and_estimators_work_with_x64_enabled(scene, poses, compiled):
+    """Issue 12: with jax_enable_x64 set by the user, env.reset failed (while_loop dtypes)
+    and keypoint gave valid=True at joint_1 = 5 rad. In a subprocess (x64 is global):
+    each family on a good and an out-of-limit pose, one family's reset and step. The scene
+    is float32, so everything stays float32 and equals the x64-off estimates."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    q = np.asarray(poses.q[:2]).copy()
+    q[1, 0] = 5.0
+    proc = subprocess.run(
+        [sys.executable, "-c", _X64_SCRIPT, json.dumps(q.tolist())],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    for name in FAMILIES:
+        assert out[name]["dtype"] == "float32", name
+        assert out[name]["valid"] == [True, False], name
+        T32, v32 = compiled(name)(jax.random.PRNGKey(0), jnp.asarray(q))
+        assert v32.tolist() == [True, False]
+        np.testing.assert_allclose(np.asarray(out[name]["T"]), T32, atol=1e-5, err_msg=name)
+    e = out["env"]
+    assert e["reset_ok"] and e["valid"] and e["finite"] and e["moved"] and not e["infeasible"]
+    assert e["dtypes"] == ["bool", "float32", "int32"]

@@ -176,3 +176,109 @@ def test_ik_rejects_bad_input(scene):
         sj.ik(scene, np.array([3.0, 0, 0, 0, 0, 0]), T)
     with pytest.raises(ValueError, match="iters"):
         sj.ik(scene, scene.q_home, T, iters=0)
+
+
+def _bad_targets(T):
+    """Targets that are not finite rigid transforms (issue 12), from a rigid ``T`` (4, 4)."""
+    T = np.asarray(T, np.float32)
+    R = T[:3, :3]
+    out = {}
+    for name, M in (
+        ("2R", 2.0 * R),
+        ("1.0005R", 1.0005 * R),
+        ("reflection", R @ np.diag([1.0, 1.0, -1.0]).astype(np.float32)),
+    ):
+        X = T.copy()
+        X[:3, :3] = M
+        out[name] = X
+    X = T.copy()
+    X[3, 0] = 0.5
+    out["bottom row"] = X
+    X = T.copy()
+    X[0, 3] = np.nan
+    out["nan"] = X
+    X = T.copy()
+    X[1, 1] = np.inf
+    out["inf"] = X
+    return out
+
+
+def test_ik_under_jit_flags_non_rigid_targets_with_inf_errors(scene, jitted):
+    """Issue 12: 2R, 1.0005R, a reflection or a bad bottom row gave ok=True, rot_err 0; a NaN
+    target gave errors 0.0. Now: ok False, errors +inf, q finite; eagerly a ValueError."""
+    q_true = np.array([0.3, -0.4, 0.5, 0.2, 0.6, -0.3], np.float32)
+    T = np.asarray(sj.fk(scene, q_true))
+    good = jitted["ik"](scene.q_home, T)
+    assert bool(good.ok) and float(good.pos_err) < 1e-4
+    for name, X in _bad_targets(T).items():
+        res = jitted["ik"](scene.q_home, X)
+        assert not bool(res.ok), name
+        assert float(res.pos_err) == np.inf and float(res.rot_err) == np.inf, name
+        chex.assert_tree_all_finite(res.q)
+        assert bool(sj.kinematics.within_limits(scene, res.q)), name
+        with pytest.raises(ValueError, match="T_R_E_target"):
+            sj.ik(scene, scene.q_home, X)
+
+
+def test_ik_under_jit_from_a_bad_start_flags_unless_it_solves(scene, jitted):
+    """q0 outside the limits or NaN under jit: the start is clipped (NaN joints from home);
+    ok is True only for a returned q that is a solution (checked with MuJoCo C)."""
+    q_true = np.array([0.3, -0.4, 0.5, 0.2, 0.6, -0.3], np.float32)
+    T = np.asarray(sj.fk(scene, q_true))
+    lo, hi = np.asarray(scene.q_low), np.asarray(scene.q_high)
+    for q0 in (
+        np.array([5.0, 0, 0, 0, 0, 0], np.float32),
+        np.array([np.nan, 0.1, 0.2, 0, 0.5, 0], np.float32),
+        np.full(6, np.inf, np.float32),
+        (q_true + 1e-3).astype(np.float32),
+    ):
+        res = jitted["ik"](q0, T)
+        q = np.asarray(res.q)
+        assert np.all(np.isfinite(q)) and np.all((q >= lo - 1e-6) & (q <= hi + 1e-6))
+        assert np.isfinite(float(res.pos_err)) and np.isfinite(float(res.rot_err))
+        T_mj = _mujoco_fk(scene, q[None].astype(np.float64))[0]
+        pos = np.linalg.norm(T_mj[:3, 3] - T[:3, 3])
+        rot = _angle(T[None, :3, :3], T_mj[None, :3, :3])[0]
+        if bool(res.ok):
+            assert pos < 1e-4 + 1e-5 and rot < np.deg2rad(0.05) + 1e-5
+        else:
+            assert float(res.pos_err) >= 1e-4 or float(res.rot_err) >= np.deg2rad(0.05)
+    assert bool(jitted["ik"]((q_true + 1e-3).astype(np.float32), T).ok)
+
+
+def test_ik_rejects_bad_arguments_by_name(scene):
+    """Issue 12: a batch mismatch, iters=2.5 and damping/rot_weight nan or <= 0 raised
+    broadcasting or fori_loop errors, or were accepted."""
+    T = np.asarray(sj.fk(scene, np.zeros((3, 6))))
+    q0 = np.zeros((2, 6))
+    with pytest.raises(ValueError, match=r"q0 and T_R_E_target: batch shapes do not broadcast"):
+        sj.ik(scene, q0, T)
+    for kw, match in (
+        ({"iters": 2.5}, "iters: expected an integer"),
+        ({"iters": 0}, "iters: must be >= 1"),
+        ({"damping": np.nan}, "damping: must be finite"),
+        ({"damping": -1.0}, "damping: must be > 0"),
+        ({"damping": 0.0}, "damping: must be > 0"),
+        ({"rot_weight": np.nan}, "rot_weight: must be finite"),
+        ({"rot_weight": 0.0}, "rot_weight: must be > 0"),
+        ({"pos_tol": -1e-4}, "pos_tol: must be > 0"),
+        ({"rot_tol": np.inf}, "rot_tol: must be finite"),
+        ({"rot_tol": "0.1"}, "rot_tol: expected a real number"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            sj.ik(scene, scene.q_home, T[0], **kw)
+
+
+def test_jacobian_with_valid_flags_nan_and_out_of_limit_joints(scene):
+    """Issue 12: jacobian at a NaN or out-of-limit q silently returned the home Jacobian."""
+    q = jnp.array([[0, jnp.nan, 0, 0, 0, 0], [5.0, 0, 0, 0, 0, 0], [0.1] * 6], jnp.float32)
+    J, valid = jax.jit(lambda q: sj.jacobian(scene, q, with_valid=True))(q)
+    chex.assert_shape([J, valid], [(3, 6, 6), (3,)])
+    chex.assert_tree_all_finite(J)
+    assert valid.tolist() == [False, False, True]
+    np.testing.assert_array_equal(J[2], sj.jacobian(scene, q[2]))  # default return unchanged
+    assert sj.jacobian(scene, q[2]).shape == (6, 6)
+    with pytest.raises(ValueError, match="q: contains 1 NaN"):
+        sj.jacobian(scene, q[0], with_valid=True)
+    with pytest.raises(ValueError, match="q: joint_1"):
+        sj.jacobian(scene, q[1])

@@ -194,3 +194,30 @@ print("sharded ok")
     )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "sharded ok" in r.stdout
+
+
+def test_policy_act_checks_obs_and_stops_on_garbage_under_jit():
+    """Issue 12: policy.act(obs[:5]) raised a flax shape error and a NaN obs gave action 0.
+    Eagerly a ValueError names obs; under jit a non-finite obs gives STOP (and valid False
+    with ``with_valid``); finite observations act as before (the argmax of the logits)."""
+    from squeeze_jax.env import STOP
+
+    pol = sj.load_policy(ROOT / "models" / "zero_shot")
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(6, 13)).astype(np.float32)
+    with pytest.raises(ValueError, match=r"obs: expected shape \(\.\.\., 13\), got \(5,\)"):
+        pol.act(obs[0, :5], jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="obs: contains 1 NaN"):
+        pol.act(np.where(np.arange(13) == 4, np.nan, obs[0]), jax.random.PRNGKey(0))
+    bad = obs.copy()
+    bad[1, 3], bad[2, 0], bad[3] = np.nan, np.inf, -np.inf
+    keys = jax.random.split(jax.random.PRNGKey(1), 6)
+    f = jax.jit(jax.vmap(lambda o, k: pol.act(o, k, True, with_valid=True)))
+    a, valid = f(bad, keys)
+    assert valid.tolist() == [True, False, False, False, True, True]
+    assert a.dtype == jnp.int32 and a[1:4].tolist() == [STOP] * 3
+    greedy = np.argmax(np.asarray(pol.logits(obs)), axis=-1)
+    np.testing.assert_array_equal(np.asarray(a)[[0, 4, 5]], greedy[[0, 4, 5]])
+    a2 = jax.jit(jax.vmap(lambda o, k: pol.act(o, k)))(bad, keys)  # sampled, no flag
+    assert a2[1:4].tolist() == [STOP] * 3
+    np.testing.assert_array_equal(np.asarray(pol.act(obs, keys[0], True)), greedy)
