@@ -13,10 +13,10 @@ written once and runs on two array modules:
 
 Shape checks are static and raise in both cases.
 
-Tolerances follow the dtype (``rotation_atol``): ``max(1024 eps, 1e-6)``, i.e. 1.2e-4 for
-float32 and 1e-6 for float64. The float64 floor accepts rotations computed in float32 and
-cast up (their orthogonality error is ~1e-7), and still refuses a scaled rotation
-(``1.0005 R`` is 1e-3 off) or a reflection.
+Tolerances follow the dtype (``rotation_atol``): ``max(1e-4 eps / eps_float32, 1e-6)``,
+i.e. 1e-4 for float32 (about 840 eps) and 1e-6 for float64. The float64 floor accepts
+rotations computed in float32 and cast up (their orthogonality error is ~1e-7), and still
+refuses a scaled rotation (``1.0005 R`` is 1e-3 off) or a reflection.
 """
 
 from __future__ import annotations
@@ -68,14 +68,18 @@ def _dtype(x):
     return d if np.issubdtype(d, np.floating) else np.dtype(jax.dtypes.canonicalize_dtype(float))
 
 
+_EPS32 = float(np.finfo(np.float32).eps)
+
+
 def rotation_atol(dtype) -> float:
     """Tolerance of the rotation and rigid-transform predicates for ``dtype``.
 
-    ``max(1024 eps, 1e-6)``: 1.2e-4 for float32, 1e-6 for float64 (see the module doc).
+    ``max(1e-4 eps / eps_float32, 1e-6)``: 1e-4 for float32 (about 840 eps, the tolerance
+    the library has always used in float32), 1e-6 for float64 (see the module doc).
     """
     d = np.dtype(dtype)
-    eps = float(np.finfo(d).eps) if np.issubdtype(d, np.floating) else 2.0**-23
-    return max(1024.0 * eps, 1e-6)
+    eps = float(np.finfo(d).eps) if np.issubdtype(d, np.floating) else _EPS32
+    return max(1e-4 * eps / _EPS32, 1e-6)
 
 
 # --------------------------------------------------------------------------- predicates

@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 
 import squeeze_jax as sj
 from squeeze_jax import estimators
+from squeeze_jax._checks import rotation_atol
 from squeeze_jax.env import NUM_ACTIONS, STOP, EnvConfig, make_env
 
 pytestmark = pytest.mark.fuzz
@@ -194,7 +195,7 @@ def test_fuzz_fk_and_jacobian(scene, kin, data):
 def test_fuzz_ik(scene, kin, data):
     kind, T = data.draw(targets(scene))
     q0 = data.draw(joints(scene))
-    target_ok = _is_rigid(T, 1.2e-4)
+    target_ok = _is_rigid(T, rotation_atol(np.float32))
     assert target_ok == (kind == "rigid")  # the generated classes are far from the tolerance
     res = kin["ik"](q0, T)
     event(f"target {kind}, ok {bool(res.ok)}")
@@ -234,7 +235,7 @@ def test_fuzz_estimators(scene, est_fns, name, data):
     np.testing.assert_array_equal(T[~ok], np.broadcast_to(np.eye(4), T[~ok].shape))
     event(f"valid estimates: {int(valid.sum())}")
     for i in np.flatnonzero(valid):  # a valid estimate is a rigid transform near the truth
-        assert _is_rigid(T[i], 1.2e-4)
+        assert _is_rigid(T[i], rotation_atol(np.float32))
         T_true = np.asarray(scene.T_C_R) @ _mujoco(scene, q[i])[0]
         assert np.linalg.norm(T[i, :3, 3] - T_true[:3, 3]) < 0.5
     if not np.all(ok):
