@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fuzzing import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as Rot
@@ -151,7 +152,7 @@ seeds = st.integers(0, 2**32 - 1)
 
 
 @pytest.mark.parametrize("cls", CLASSES)
-@settings(max_examples=12)
+@settings(max_examples=examples(12))
 @given(seed=seeds, scale=scales)
 def test_flag_false_or_answer_right(cls, seed, scale):
     """Every method, float32 and float64: finite, and valid False (identity) or right."""
@@ -161,7 +162,7 @@ def test_flag_false_or_answer_right(cls, seed, scale):
             check_promise(m, dtype, *data)
 
 
-@settings(max_examples=20)
+@settings(max_examples=examples(20))
 @given(seed=seeds, scale=scales, cls=st.sampled_from(CLASSES), flip=st.integers(0, 2**K - 1))
 def test_quaternion_sign_of_inputs_does_not_matter(seed, scale, cls, flip):
     """Flipping the sign of rotation *inputs* is impossible (a matrix has no sign), but
@@ -195,7 +196,7 @@ def corrupt(T, kind, k):
     return T
 
 
-@settings(max_examples=25)
+@settings(max_examples=examples(25))
 @given(
     seed=seeds,
     kind=st.sampled_from(BAD),
@@ -232,7 +233,7 @@ def _jit_multi(method):
     return jax.jit(functools.partial(he.calibrate_multi, method=method))
 
 
-@settings(max_examples=20)
+@settings(max_examples=examples(20))
 @given(
     seed=seeds,
     kind=st.sampled_from(BAD[:5]),

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from fuzzing import examples
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
@@ -170,7 +171,7 @@ def env_fns(scene):
 # --------------------------------------------------------------------------- kinematics
 
 
-@settings(max_examples=40)
+@settings(max_examples=examples(40))
 @given(data=st.data())
 def test_fuzz_fk_and_jacobian(scene, kin, data):
     q = data.draw(joints(scene))
@@ -190,7 +191,7 @@ def test_fuzz_fk_and_jacobian(scene, kin, data):
                 f(scene, q)
 
 
-@settings(max_examples=40)
+@settings(max_examples=examples(40))
 @given(data=st.data())
 def test_fuzz_ik(scene, kin, data):
     kind, T = data.draw(targets(scene))
@@ -221,7 +222,7 @@ def test_fuzz_ik(scene, kin, data):
 
 
 @pytest.mark.parametrize("name", FAMILIES)
-@settings(max_examples=8)
+@settings(max_examples=examples(8))
 @given(data=st.data())
 def test_fuzz_estimators(scene, est_fns, name, data):
     est, f = est_fns[name]
@@ -246,7 +247,7 @@ def test_fuzz_estimators(scene, est_fns, name, data):
 # --------------------------------------------------------------------------- environment
 
 
-@settings(max_examples=30)
+@settings(max_examples=examples(30))
 @given(
     action=st.one_of(
         st.integers(-(2**31), 2**31 - 1),
@@ -271,7 +272,7 @@ def test_fuzz_env_step_actions(env_fns, action, seed):
         assert bool(info["terminated"]) and not bool(info["infeasible"])
 
 
-@settings(max_examples=15)
+@settings(max_examples=examples(15))
 @given(action=st.floats(allow_nan=True, allow_infinity=True, width=32))
 def test_fuzz_env_step_rejects_float_actions(env_fns, action):
     env, step, s = env_fns
@@ -282,7 +283,7 @@ def test_fuzz_env_step_rejects_float_actions(env_fns, action):
         step(key, s, jnp.float32(action))  # under jit: dtypes are static
 
 
-@settings(max_examples=25)
+@settings(max_examples=examples(25))
 @given(data=st.data())
 def test_fuzz_env_step_states(scene, env_fns, data):
     env, step, s = env_fns
@@ -321,7 +322,7 @@ def policy():
     return pol, act
 
 
-@settings(max_examples=40)
+@settings(max_examples=examples(40))
 @given(
     obs=st.one_of(
         st.lists(st.floats(-10, 10, width=32), min_size=13, max_size=13),
