@@ -112,7 +112,8 @@ def summary(x, *, with_valid: bool = False):
 def _add_auc(add, max_threshold):
     score = jnp.clip(1.0 - add / max_threshold, 0.0, 1.0)
     score = jnp.where(jnp.isnan(add) | (add < 0), 0.0, score)
-    return 100.0 * jnp.mean(score, axis=-1)
+    # float32 rounding of the mean can land a hair above 100: the AUC is a percentage.
+    return jnp.clip(100.0 * jnp.mean(score, axis=-1), 0.0, 100.0)
 
 
 def add_auc(add_values, max_threshold: float = 0.05, *, with_valid: bool = False):
