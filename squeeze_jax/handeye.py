@@ -38,7 +38,7 @@ noise-free data a valid answer is right to about sqrt(eps) (f32 3.5e-4, f64 1.5e
   rounding error ``c * eps * ((1 + L) / s1) ** 3`` must not exceed sqrt(eps), ``c`` per
   method and dtype in ``_COND`` (twice the envelope measured by
   ``benchmarks/hand_eye_conditioning.py``). This flags pure translations, parallel axes and
-  motions too small for the precision (in float32 s1 below ~0.05-0.1 rad for L ~ 1 m);
+  motions too small for the precision (in float32 s1 below 0.04-0.14 rad for L = 1 m);
 * tsai, park, horaud and daniilidis read a sign off each pair (quaternion, rotation
   vector), set by rounding where the pair's angle is near 180 degrees: pairs with
   |w| = |cos(angle / 2)| <= sqrt(eps) (hand or marker) get zero weight, and the spread test

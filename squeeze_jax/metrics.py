@@ -82,6 +82,5 @@ def pose_error(T_true, T_est, *, with_valid: bool = False):
     ok_a, ok_b = transform_p(T_true), transform_p(T_est)
     et, er = _pose_error(_sanitize(T_true, ok_a), _sanitize(T_est, ok_b))
     valid = ok_a & ok_b & jnp.isfinite(et) & jnp.isfinite(er)
-    et, _ = _guard(et, valid)
-    er, _ = _guard(er, valid)
+    et, er = jnp.where(valid, et, jnp.inf), jnp.where(valid, er, jnp.inf)
     return (et, er, valid) if with_valid else (et, er)

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from squeeze_jax._checks import (
+    _xp,
     check_finite,
     check_rotation,
     check_shape,
@@ -147,7 +148,7 @@ def _matrix_to_rpy(R: jax.Array) -> jax.Array:
 
 def _quat_ok(q: jax.Array) -> jax.Array:
     """A quaternion that can be normalised: finite with a norm well above underflow."""
-    xp = jnp if isinstance(q, jax.core.Tracer) else np
+    xp = _xp(q)
     n2 = xp.sum(xp.where(finite_p(q), q, 0.0) ** 2, axis=-1)
     return finite_p(q, 1) & (n2 > float(np.finfo(_as_float(q).dtype).tiny) ** 0.5)
 

@@ -76,6 +76,8 @@ _JIT = {
     "calibrate": jax.jit(lambda a, b: sj.calibrate(a, b, with_valid=True)),
     "add": jax.jit(lambda p, a, b: sj.add(p, a, b, with_valid=True)),
     "quat": jax.jit(lambda q: se3.quat_to_matrix(q, with_valid=True)),
+    "summary": jax.jit(lambda v: sj.summary(v, with_valid=True)),
+    "add_auc": jax.jit(lambda v: sj.add_auc(v, with_valid=True)),
 }
 
 
@@ -287,7 +289,7 @@ def test_from_pose6_names_its_argument(bad):
 def test_summary_and_auc_flag_or_right(values):
     x = np.asarray(values, np.float32)
     has_nan, neg = np.any(np.isnan(x) | np.isneginf(x)), np.any(x < 0)
-    s, valid = jax.jit(lambda v: sj.summary(v, with_valid=True))(jnp.asarray(x))
+    s, valid = _JIT["summary"](jnp.asarray(x))
     fields = np.array([float(v) for v in s])
     if has_nan:
         assert not bool(valid) and np.all(np.isnan(fields)), "NaN in, NaN in every field"
@@ -313,7 +315,7 @@ def test_summary_and_auc_flag_or_right(values):
                 np.isnan(x) | (x < 0), 0.0, np.clip(1 - np.where(np.isinf(x), 1e9, x) / 0.05, 0, 1)
             )
         )
-    auc, ok = jax.jit(lambda v: sj.add_auc(v, with_valid=True))(jnp.asarray(x))
+    auc, ok = _JIT["add_auc"](jnp.asarray(x))
     assert np.isfinite(float(auc)) and 0.0 <= float(auc) <= 100.0
     assert float(auc) == pytest.approx(100 * ref, abs=1e-4)
     assert bool(ok) == (not has_nan and not neg)
