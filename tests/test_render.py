@@ -153,7 +153,9 @@ def test_marker_not_detected_and_bad_images(scene):
 
 def test_missing_gl_backend_is_a_clear_message(scene, poses, monkeypatch):
     q, _ = poses
-    monkeypatch.setattr(render, "_loadable", lambda name: False)
+    from squeeze_jax.perception import render as perception_render
+
+    monkeypatch.setattr(perception_render, "_loadable", lambda name: False)
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     with pytest.raises(render.RenderError, match="apt install libegl1"):
         render.gl_backend()
@@ -168,6 +170,17 @@ def test_missing_gl_backend_is_a_clear_message(scene, poses, monkeypatch):
         strict(jax.random.PRNGKey(0), scene, q[:1])
     with pytest.raises(ValueError, match="backend"):
         render.gl_backend("vulkan")
+
+
+def test_render_alias_keeps_every_public_name():
+    from squeeze_jax import perception
+
+    for name in render.__all__:
+        assert getattr(render, name) is (
+            getattr(perception.render, name, None)
+            or getattr(perception.aruco, name, None)
+            or getattr(perception.rollout, name)
+        ), name
 
 
 def test_render_input_errors(scene, renderer):

@@ -1,0 +1,362 @@
+"""The image-based ArUco pipeline: cv2.aruco detection, sub-pixel corners, IPPE_SQUARE PnP.
+
+``marker_from_image`` runs what a real ArUco pipeline does on one image;
+``RenderedMarker`` puts it behind the jitted estimators' signature
+``estimate(key, scene, q) -> (T_C_E_hat, valid)`` (render at ``q``, then detect and
+solve), so it plugs into the same evaluation code. ``compare_surrogate`` measures the
+jitted ``marker`` surrogate against it pose by pose (docs/rendering.md).
+
+Frames: C camera (OpenCV), A the ArUco detection frame (z out of the printed face, toward
+the camera), M the plate's MJCF frame, E the end-effector.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from typing import Any, NamedTuple
+
+import cv2
+import jax
+import numpy as np
+
+from squeeze_jax.perception.render import (
+    _T_M_ARUCO,
+    ARUCO_DICT,
+    ARUCO_ID,
+    COLOR_SIGMA,
+    Renderer,
+    RenderError,
+)
+from squeeze_jax.scene import Scene
+
+__all__ = [
+    "MarkerDetection",
+    "RenderedMarker",
+    "T_A_E",
+    "compare_surrogate",
+    "marker_from_image",
+    "plot_comparison",
+    "spearman",
+    "true_marker_corners_px",
+]
+
+
+class MarkerDetection(NamedTuple):
+    """Result of ``marker_from_image``. ``valid`` False comes with a ``reason``."""
+
+    T_C_A: np.ndarray  # (4, 4) marker (detection frame) in the camera; identity if invalid
+    valid: bool
+    corners: np.ndarray  # (4, 2) refined corners in IPPE_SQUARE order; NaN if not detected
+    rms_px: float  # reprojection rms of the PnP solution; NaN if invalid
+    reason: str  # "" if valid
+
+
+
+# --------------------------------------------------------------------------- estimation
+
+
+def T_A_E(scene: Scene) -> np.ndarray:
+    """The end-effector in the ArUco detection frame A, for the nominal plate mounting."""
+    T_6_E = np.asarray(scene.T_6_E, np.float64)
+    T_6_M = np.asarray(scene.T_6_M, np.float64)
+    return np.linalg.inv(np.linalg.inv(T_6_E) @ T_6_M @ _T_M_ARUCO)
+
+
+def marker_from_image(
+    image,
+    K,
+    *,
+    side_m: float = 0.2,
+    marker_id: int = ARUCO_ID,
+    dictionary: int = ARUCO_DICT,
+    max_rms_px: float = 3.0,
+) -> MarkerDetection:
+    """ArUco pose from one image: detection, sub-pixel corners, IPPE_SQUARE PnP.
+
+    ``image``: uint8 (H, W, 3) RGB or (H, W) grey. ``K``: (3, 3) intrinsics (no distortion:
+    the renderer is a pinhole camera). Bad arrays raise ``ValueError``; an image in which
+    the marker is not found, or whose PnP fails, gives ``valid=False`` with a ``reason``.
+    """
+    img = np.asarray(image)
+    if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        raise ValueError(f"image: uint8 (H, W, 3) RGB or (H, W) grey, got {img.dtype} {img.shape}")
+    if min(img.shape[:2]) < 16:
+        raise ValueError(f"image: at least 16x16 pixels, got {img.shape[:2]}")
+    K = np.asarray(K, np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"K: finite (3, 3) intrinsics with fx, fy > 0, got {K.shape}")
+    nan4 = np.full((4, 2), np.nan)
+
+    def invalid(reason, corners=nan4):
+        return MarkerDetection(np.eye(4), False, corners, float("nan"), reason)
+
+    gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params)
+    try:
+        corners, ids, _ = det.detectMarkers(np.ascontiguousarray(gray))
+    except cv2.error as e:
+        return invalid(f"ArUco detection failed in OpenCV: {e.err}")
+    found = [] if ids is None else ids.ravel().tolist()
+    if marker_id not in found:
+        return invalid(f"marker id {marker_id} not detected (found {found or 'none'})")
+    c = np.asarray(corners[found.index(marker_id)], np.float64).reshape(4, 2)
+    h = side_m / 2.0
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float64)
+    try:
+        ok, rvec, tvec = cv2.solvePnP(obj, c, K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    except cv2.error as e:
+        return invalid(f"solvePnP failed in OpenCV: {e.err}", c)
+    if not ok or not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+        return invalid("solvePnP found no solution", c)
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, None)
+    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - c) ** 2, -1))))
+    if rms > max_rms_px:
+        return invalid(f"reprojection rms {rms:.2f} px > {max_rms_px} px", c)
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T[:3, 3] = tvec.ravel()
+    return MarkerDetection(T, True, c, rms, "")
+
+
+@dataclasses.dataclass(eq=False)
+class RenderedMarker:
+    """The image-based marker estimator: render, detect, solve. Not jittable (host code).
+
+    ``estimate(key, scene, q) -> (T_C_E_hat, valid)`` with numpy outputs (..., 4, 4) and
+    (...,), the signature of the jitted estimators (``key`` seeds the image noise, one
+    subkey per configuration, as ``Estimator.__call__`` splits it). ``details`` also returns
+    the frames and detections, for videos and debugging.
+
+    If no OpenGL backend is available, the first call warns with ``RenderError``'s message
+    and every estimate is invalid (``strict=True`` raises instead).
+    """
+
+    scene: Scene
+    color_sigma: float = COLOR_SIGMA
+    side_m: float = 0.2
+    max_rms_px: float = 3.0
+    strict: bool = False
+    renderer_kwargs: dict = dataclasses.field(default_factory=dict)
+    _renderer: Any = dataclasses.field(default=None, repr=False)
+    _error: str | None = dataclasses.field(default=None, repr=False)
+    name: str = "marker_rendered"
+
+    def __post_init__(self):
+        # T_A_E: the nominal plate mounting, as the jitted marker estimator uses it.
+        self.T_A_E = T_A_E(self.scene)
+        self.K = np.asarray(self.scene.K, np.float64)
+
+    @property
+    def renderer(self) -> Renderer | None:
+        if self._renderer is None and self._error is None:
+            try:
+                self._renderer = Renderer(self.scene, **self.renderer_kwargs)
+            except RenderError as e:
+                if self.strict:
+                    raise
+                self._error = str(e)
+                warnings.warn(f"{e} All rendered estimates are invalid.", stacklevel=3)
+        return self._renderer
+
+    def _one(self, key, q):
+        r = self.renderer
+        if r is None:
+            return None, MarkerDetection(
+                np.eye(4), False, np.full((4, 2), np.nan), float("nan"), self._error or ""
+            )
+        frame = r.render(q, key, color_sigma=self.color_sigma, depth=False)
+        det = marker_from_image(frame.rgb, self.K, side_m=self.side_m, max_rms_px=self.max_rms_px)
+        return frame, det
+
+    def details(self, key, q):
+        """Per configuration in ``q`` (..., 6): (frames, detections, T_C_E_hat, valid)."""
+        q = np.asarray(q, np.float64)
+        if q.ndim < 1 or q.shape[-1] != 6:
+            raise ValueError(f"q: shape (..., 6), got {q.shape}")
+        flat = q.reshape(-1, 6)
+        keys = jax.random.split(key, max(len(flat), 1))[: len(flat)]
+        frames, dets = [], []
+        for k, qq in zip(keys, flat):
+            f, d = self._one(k, qq)
+            frames.append(f)
+            dets.append(d)
+        T = np.stack([d.T_C_A @ self.T_A_E if d.valid else np.eye(4) for d in dets])
+        valid = np.array([d.valid for d in dets], bool)
+        return frames, dets, T.reshape(q.shape[:-1] + (4, 4)), valid.reshape(q.shape[:-1])
+
+    def __call__(self, key, scene: Scene, q):
+        if scene is not self.scene:
+            raise ValueError("scene: RenderedMarker was built for another scene")
+        _, _, T, valid = self.details(key, q)
+        return T, valid
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+# --------------------------------------------------------------------------- comparison
+
+
+def true_marker_corners_px(scene: Scene, q) -> tuple[np.ndarray, np.ndarray]:
+    """Projected true plate corners (..., 4, 2) (IPPE_SQUARE order, nominal mounting) and
+    the cosine of the viewing angle (...,) for configurations ``q`` (..., 6)."""
+    from squeeze_jax import camera, kinematics
+    from squeeze_jax.estimators import marker_corners
+
+    q = jax.numpy.asarray(q)
+    T_C_A = scene.T_C_R @ kinematics._fk_marker(scene, q) @ jax.numpy.asarray(_T_M_ARUCO, q.dtype)
+    corners = jax.numpy.asarray(marker_corners(0.2), q.dtype)
+    uv, _ = jax.vmap(lambda T: camera._project(scene.K, T, corners))(T_C_A.reshape(-1, 4, 4))
+    t = T_C_A[..., :3, 3]
+    cos_view = -jax.numpy.sum(T_C_A[..., :3, 2] * t, -1) / jax.numpy.linalg.norm(t, axis=-1)
+    return np.asarray(uv).reshape(q.shape[:-1] + (4, 2)), np.asarray(cos_view)
+
+
+def spearman(x, y) -> float:
+    """Spearman's rank correlation of two 1-D samples (average ranks for ties)."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if x.shape != y.shape or x.ndim != 1 or len(x) < 3:
+        raise ValueError(f"x, y: equal 1-D samples of >= 3, got {x.shape} and {y.shape}")
+
+    def ranks(a):
+        order = np.argsort(a, kind="mergesort")
+        r = np.empty(len(a))
+        r[order] = np.arange(len(a), dtype=np.float64)
+        _, inv, counts = np.unique(a, return_inverse=True, return_counts=True)
+        sums = np.bincount(inv, weights=r)
+        return (sums / counts)[inv]
+
+    return float(np.corrcoef(ranks(x), ranks(y))[0, 1])
+
+
+def _pose_errors(T, T_true):
+    et = np.linalg.norm(T[..., :3, 3] - T_true[..., :3, 3], axis=-1)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2) @ T_true[..., :3, :3]
+    c = np.clip((np.trace(Rt, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return et, np.arccos(c)
+
+
+def compare_surrogate(
+    scene: Scene,
+    n: int = 1000,
+    key=None,
+    *,
+    estimator=None,
+    draws: int = 16,
+    progress: bool = True,
+) -> dict:
+    """The rendered pipeline against the jitted ``marker`` surrogate on the same poses.
+
+    ``n`` initial poses (``sj.sample_initial`` with ``key``; default PRNGKey(3_000_017), a
+    key used for nothing else) are rendered and estimated once, and estimated by the
+    surrogate (``estimator``, default ``estimators.make("marker")``) once and ``draws``
+    times. Returns per-pose end-effector errors (m, rad) of both, their medians and IQRs,
+    the rank correlation of the two single draws and of the render against the
+    surrogate's mean over draws (its expected error at that pose), and corner statistics.
+    """
+    from squeeze_jax import estimators as est_lib
+    from squeeze_jax import sampling
+
+    key = jax.random.PRNGKey(3_000_017) if key is None else key
+    est = estimator if estimator is not None else est_lib.make("marker")
+    k_pose, k_render, k_sur = jax.random.split(key, 3)
+    s = jax.jit(lambda k: sampling.sample_initial(scene, k, n))(k_pose)
+    ok = np.asarray(s.ok)
+    q = np.asarray(s.q)[ok]
+    T_true = np.asarray(scene.T_C_R @ s.T_R_E)[ok]
+    rm = RenderedMarker(scene, strict=True)
+    keys = jax.random.split(k_render, len(q))
+    it = range(len(q))
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(it, desc="render + detect", unit="frame")
+    T_r, v_r, C = np.empty((len(q), 4, 4)), np.empty(len(q), bool), np.empty((len(q), 4, 2))
+    for i in it:
+        _, d = rm._one(keys[i], q[i])
+        T_r[i] = d.T_C_A @ rm.T_A_E if d.valid else np.eye(4)
+        v_r[i], C[i] = d.valid, d.corners
+    rm.close()
+    f = jax.jit(lambda k, qq: est(k, scene, qq))
+    qj = jax.numpy.asarray(q)
+    T_s, v_s = (np.asarray(x) for x in f(k_sur, qj))
+    draws_out = [f(k, qj) for k in jax.random.split(k_sur, draws)]
+    T_d = np.stack([np.asarray(T) for T, _ in draws_out])
+    v_d = np.stack([np.asarray(v) for _, v in draws_out])
+    et_r, er_r = _pose_errors(T_r, T_true)
+    et_s, er_s = _pose_errors(T_s, T_true)
+    et_d, er_d = _pose_errors(T_d, T_true[None])
+    both = v_r & v_s & v_d.all(0)
+    uv, cos_view = true_marker_corners_px(scene, q)
+    dr = (C - uv)[v_r]
+    m = est.measurements(k_sur, scene, qj) if hasattr(est, "measurements") else None
+    out = {
+        "n": int(len(q)),
+        "valid_render": float(v_r.mean()),
+        "valid_surrogate": float(v_s.mean()),
+        "both": both,
+        "et_render": et_r,
+        "er_render": er_r,
+        "et_surrogate": et_s,
+        "er_surrogate": er_s,
+        "et_surrogate_mean": et_d.mean(0),
+        "er_surrogate_mean": er_d.mean(0),
+        "corner_rms_render_px": float(np.sqrt(np.mean(dr**2))),
+        "corner_bias_render_px": np.mean(dr, axis=(0, 1)),
+        "cos_view": cos_view,
+    }
+    if m is not None and "uv" in m:
+        out["corner_rms_surrogate_px"] = float(np.sqrt(np.mean((np.asarray(m["uv"]) - uv) ** 2)))
+    for k in ("et", "er"):
+        r, s_ = out[f"{k}_render"][both], out[f"{k}_surrogate"][both]
+        out[f"{k}_median_render"] = float(np.median(r))
+        out[f"{k}_median_surrogate"] = float(np.median(s_))
+        out[f"{k}_iqr_render"] = float(np.subtract(*np.percentile(r, [75, 25])))
+        out[f"{k}_iqr_surrogate"] = float(np.subtract(*np.percentile(s_, [75, 25])))
+        out[f"{k}_spearman"] = spearman(r, s_)
+        out[f"{k}_spearman_expected"] = spearman(r, out[f"{k}_surrogate_mean"][both])
+    return out
+
+
+def plot_comparison(cmp: dict, path) -> None:
+    """Scatter of rendered vs surrogate end-effector errors (εt cm, εr °) per pose."""
+    from squeeze_jax.report import _plt, _save
+
+    plt = _plt()
+    b = cmp["both"]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.4))
+    for ax, k, scale, unit in ((axes[0], "et", 100.0, "cm"), (axes[1], "er", 180 / np.pi, "°")):
+        r, s = cmp[f"{k}_render"][b] * scale, cmp[f"{k}_surrogate"][b] * scale
+        ax.scatter(r, s, s=6, alpha=0.5, label="one surrogate draw")
+        ax.scatter(
+            r,
+            cmp[f"{k}_surrogate_mean"][b] * scale,
+            s=6,
+            alpha=0.5,
+            label="surrogate mean of draws",
+        )
+        hi = float(np.percentile(np.concatenate([r, s]), 99.5))
+        ax.plot([0, hi], [0, hi], "k--", lw=1, label="equal")
+        ax.axvline(np.median(r), color="C2", lw=1, label="render median")
+        ax.axhline(np.median(s), color="C3", lw=1, label="surrogate median")
+        ax.set_xlim(0, hi)
+        ax.set_ylim(0, hi)
+        sym = "εt" if k == "et" else "εr"
+        ax.set_xlabel(f"rendered pipeline {sym} ({unit})")
+        ax.set_ylabel(f"jitted surrogate {sym} ({unit})")
+        ax.set_title(
+            f"{sym}: Spearman ρ {cmp[f'{k}_spearman']:.2f} (mean of draws "
+            f"{cmp[f'{k}_spearman_expected']:.2f})",
+            fontsize=10,
+        )
+        ax.legend(fontsize=7)
+    fig.suptitle(f"End-effector error per pose, {int(b.sum())} poses: rendered ArUco vs surrogate")
+    fig.tight_layout()
+    _save(fig, path)
+
+

@@ -1,0 +1,184 @@
+"""Episodes whose every estimate comes from a rendered image (host loop, not jittable)."""
+
+from __future__ import annotations
+
+import cv2
+import jax
+import numpy as np
+
+from squeeze_jax.perception.aruco import MarkerDetection, RenderedMarker
+from squeeze_jax.perception.render import ARUCO_ID, RenderError
+
+__all__ = ["rollout"]
+
+
+def _draw_overlay(frame_rgb, det: MarkerDetection, T_C_A_true, K, text_lines):
+    """BGR image with the detected corners, true (thin) and estimated (thick) axes, text."""
+    img = np.ascontiguousarray(frame_rgb[:, :, ::-1])
+    if np.all(np.isfinite(det.corners)):
+        cv2.aruco.drawDetectedMarkers(
+            img, [det.corners.reshape(1, 4, 2).astype(np.float32)], np.array([[ARUCO_ID]])
+        )
+    for T, thick in ((T_C_A_true, 1), (det.T_C_A if det.valid else None, 3)):
+        if T is None or T[2, 3] <= 0:
+            continue
+        rvec = cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))[0]
+        cv2.drawFrameAxes(img, K, None, rvec, T[:3, 3].reshape(3, 1), 0.08, thick)
+    y = 22
+    for line in text_lines:
+        cv2.putText(img, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(
+            img, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA
+        )
+        y += 22
+    return img
+
+
+def rollout(
+    env,
+    act,
+    key,
+    episodes: int,
+    estimator: RenderedMarker,
+    *,
+    video_dir=None,
+    video_episodes: int = 0,
+    fps: float = 2.0,
+    progress: bool = True,
+):
+    """``evaluation.rollout`` with every estimate taken from a rendered image (host loop).
+
+    The initial poses are ``env.reset``'s for ``key`` (the same as the jitted rollout's
+    with that key); the estimate there and after every move comes from ``estimator``
+    (``RenderedMarker``) instead of the surrogate. ``act(obs, key) -> action`` is vmapped
+    and jitted; moves use ``env.move`` (IK and validity, jitted). Returns an
+    ``evaluation.Rollout`` whose states hold the rendered estimates (and ``add_0`` / ``add_n``
+    the reward's ADD of them, ``env.reward_add``), so the report code
+    applies unchanged. With ``video_dir``, the first ``video_episodes`` episodes are
+    written as ``episode_XXX.mp4`` (overlays: detected corners, true axes thin, estimated
+    axes thick, the action and the single-pose hand-eye error).
+    """
+    import jax.numpy as jnp
+
+    from squeeze_jax.calibration import _calibrate
+    from squeeze_jax.env import STOP
+    from squeeze_jax.evaluation import Rollout
+    from squeeze_jax.report import ACTION_NAMES
+
+    if estimator.scene is not env.scene:
+        raise ValueError("estimator: built for another scene than env.scene")
+    scene = env.scene
+    k_reset, k_run = jax.random.split(key)
+    state, _ = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, episodes))
+    observe = jax.jit(jax.vmap(env.observe))
+    move = jax.jit(jax.vmap(env.move))
+    policy = jax.jit(jax.vmap(act))
+    T_C_R = np.asarray(scene.T_C_R, np.float64)
+    T_E_A = np.linalg.inv(estimator.T_A_E)
+    K = estimator.K
+    n_video = min(int(video_episodes), episodes) if video_dir is not None else 0
+    writers = {}
+    if n_video:
+        from pathlib import Path
+
+        vdir = Path(video_dir)
+        vdir.mkdir(parents=True, exist_ok=True)
+        fourcc = cv2.VideoWriter_fourcc(*"mp4v")
+        for e in range(n_video):
+            w = cv2.VideoWriter(
+                str(vdir / f"episode_{e:03d}.mp4"),
+                fourcc,
+                fps,
+                (estimator.renderer.width, estimator.renderer.height),
+            )
+            if not w.isOpened():
+                raise RenderError(f"cannot open a video writer for {vdir}")
+            writers[e] = w
+
+    def he_error_cm(T_hat, T_R_E):
+        T = np.asarray(_calibrate(jnp.asarray(T_hat), jnp.asarray(T_R_E)))
+        return float(np.linalg.norm(T[:3, 3] - T_C_R[:3, 3]) * 100)
+
+    def estimate(k, qs, T_R_Es, idx, step, actions):
+        """Rendered estimates for episodes ``idx``; writes their video frames."""
+        keys = jax.random.split(k, episodes)
+        T = np.tile(np.eye(4), (len(idx), 1, 1))
+        ok = np.zeros(len(idx), bool)
+        for j, e in enumerate(idx):
+            frame, det = estimator._one(keys[e], qs[e])
+            ok[j] = det.valid
+            T[j] = det.T_C_A @ estimator.T_A_E if det.valid else np.eye(4)
+            if e in writers and frame is not None:
+                T_R_E = np.asarray(T_R_Es[e], np.float64)
+                a = actions[e] if actions is not None else None
+                he = he_error_cm(T[j], T_R_E) if det.valid else float("nan")
+                lines = [
+                    f"episode {e}  step {step}  action {ACTION_NAMES[a] if a is not None else '-'}",
+                    f"hand-eye et {he:.2f} cm" if det.valid else f"invalid: {det.reason}"[:70],
+                    "thin axes: truth  thick axes: estimate",
+                ]
+                img = _draw_overlay(frame.rgb, det, T_C_R @ T_R_E @ T_E_A, K, lines)
+                writers[e].write(img)
+        return T, ok
+
+    reward_add = jax.jit(jax.vmap(env.reward_add))
+
+    def with_estimates(st, idx, T, ok):
+        T_all = np.array(st.T_C_E_hat, np.float64)
+        ok_all = np.array(st.est_valid)
+        T_all[idx], ok_all[idx] = T, ok
+        T_j = jnp.asarray(T_all, st.T_C_E_hat.dtype)
+        ok_j = jnp.asarray(ok_all)
+        return T_j, ok_j
+
+    qs = np.asarray(state.q, np.float64)
+    all_idx = np.arange(episodes)
+    k_run, k0 = jax.random.split(k_run)
+    T0, ok0 = estimate(k0, qs, np.asarray(state.T_R_E), all_idx, 0, None)
+    T_j, ok_j = with_estimates(state, all_idx, T0, ok0)
+    add0 = reward_add(state.T_R_E, T_j, ok_j)
+    state = state.replace(T_C_E_hat=T_j, est_valid=ok_j, add_0=add0, add_n=add0)
+    initial = state
+    obs = observe(state)
+    done = np.zeros(episodes, bool)
+    stopped = np.zeros(episodes, bool)
+    length = np.zeros(episodes, np.int32)
+    actions_log = np.full((episodes, env.config.max_steps), -1, np.int32)
+    steps = range(env.config.max_steps)
+    if progress:
+        from tqdm.auto import tqdm
+
+        steps = tqdm(steps, desc="rendered rollout", unit="step")
+    for n, k in zip(steps, jax.random.split(k_run, env.config.max_steps)):
+        if done.all():
+            break
+        k_act, k_img = jax.random.split(k)
+        a = np.asarray(policy(obs, jax.random.split(k_act, episodes)))
+        a = np.where(done, STOP, a)
+        mv = move(state, jnp.asarray(a))
+        moved = np.asarray(mv.moved) & ~done
+        active = ~done
+        actions_log[active, n] = a[active]
+        length += active
+        stopped |= active & (a == STOP)
+        q_new = np.where(moved[:, None], np.asarray(mv.q), np.asarray(state.q))
+        state = state.replace(
+            q=jnp.asarray(q_new, state.q.dtype),
+            T_R_E=jnp.where(moved[:, None, None], mv.T_R_E, state.T_R_E),
+            pose6_cmd=jnp.where(moved[:, None], mv.pose6_cmd, state.pose6_cmd),
+            n=jnp.where(active, state.n + 1, state.n).astype(state.n.dtype),
+        )
+        idx = np.flatnonzero(moved)
+        if len(idx):
+            T, ok = estimate(k_img, q_new, np.asarray(state.T_R_E), idx, n + 1, a)
+            T_j, ok_j = with_estimates(state, idx, T, ok)
+            add = reward_add(state.T_R_E, T_j, ok_j)
+            add_n = jnp.where(jnp.asarray(moved), add, state.add_n)
+            state = state.replace(T_C_E_hat=T_j, est_valid=ok_j, add_n=add_n)
+        obs = observe(state)
+        done = done | (a == STOP) | (np.asarray(state.n) >= env.config.max_steps)
+    for w in writers.values():
+        w.release()
+    return Rollout(
+        initial, state, jnp.asarray(actions_log), jnp.asarray(stopped), jnp.asarray(length)
+    )
