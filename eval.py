@@ -23,12 +23,21 @@ Reports are written atomically. A thin CLI over squeeze_jax.report.
     python eval.py --model models/marker --render            # estimates from rendered images
     python eval.py --model models/marker --render --video 5  # + 5 episode videos
 
-``--render`` (marker models) replaces the jitted surrogate by the image pipeline of
-``squeeze_jax.render``: MuJoCo's offscreen renderer draws each camera view, cv2.aruco finds
-the marker and cv2.solvePnP (IPPE_SQUARE) estimates its pose. It evaluates the initial
-pose and the agent on the same held-out episodes (Table I rows) and on Table IV's
-calibrations, and writes <out>/rendered/report.md and report.json; ``--video N`` adds
-<out>/rendered/videos/episode_XXX.mp4 for the first N episodes.
+    python eval.py --model models/keypoint --render --image-estimator keypoint_cnn
+    python eval.py --model models/depth --render --image-estimator keypoint_cnn_rgbd
+
+``--render`` replaces the jitted surrogate by an image estimator of
+``squeeze_jax.perception`` on frames from MuJoCo's offscreen renderer:
+
+  marker             cv2.aruco + cv2.solvePnP (IPPE_SQUARE); the default for marker models
+  keypoint_cnn       the learned keypoint network + PnP (DOPE analogue); keypoint models
+  keypoint_cnn_rgbd  keypoint_cnn refined by ICP on the depth image (DenseFusion analogue);
+                     depth models
+
+It evaluates the initial pose, the agent and random actions on the same held-out episodes
+(Table I rows), and for marker models Table IV's calibrations. It writes
+<out>/rendered/ (marker) or <out>/rendered_<NAME>/ (the others): report.md and
+report.json; ``--video N`` adds videos/episode_XXX.mp4 for the first N episodes.
 """
 
 from __future__ import annotations
@@ -40,6 +49,12 @@ import sys
 import time
 from pathlib import Path
 
+IMAGE_ESTIMATORS = ("marker", "keypoint_cnn", "keypoint_cnn_rgbd")
+DEFAULT_IMAGE_ESTIMATOR = {
+    "marker": "marker",
+    "keypoint": "keypoint_cnn",
+    "depth": "keypoint_cnn_rgbd",
+}
 ABLATIONS = {
     # Fig. 8: with and without the step index in the state.
     "step_index": [("with n", {}), ("without n", {"include_step": False})],
@@ -97,8 +112,23 @@ def _parser():
     ap.add_argument(
         "--render",
         action="store_true",
-        help="marker models: estimate from rendered images (cv2.aruco + solvePnP) instead of "
-        "the surrogate; writes <out>/rendered/",
+        help="estimate from rendered images with an image estimator instead of the "
+        "surrogate; writes <out>/rendered/ or <out>/rendered_<NAME>/",
+    )
+    ap.add_argument(
+        "--image-estimator",
+        choices=IMAGE_ESTIMATORS,
+        default=None,
+        metavar="NAME",
+        help="with --render: " + ", ".join(IMAGE_ESTIMATORS) + " (default: marker for marker "
+        "models, keypoint_cnn for keypoint models, keypoint_cnn_rgbd for depth models)",
+    )
+    ap.add_argument(
+        "--keypoint-weights",
+        type=Path,
+        default=None,
+        help="with --image-estimator keypoint_cnn[_rgbd]: the network file (default: the "
+        "shipped models/keypoint_cnn/keypoint_net.msgpack)",
     )
     ap.add_argument(
         "--video",
@@ -190,6 +220,8 @@ def main(argv=None) -> int:
         return _ablation(args, policy, out)
     if args.video and not args.render:
         ap.error("--video needs --render")
+    if (args.image_estimator or args.keypoint_weights) and not args.render:
+        ap.error("--image-estimator and --keypoint-weights need --render")
     if args.render:
         return _rendered(args, argv, policy, env, out)
 
@@ -247,19 +279,37 @@ def main(argv=None) -> int:
     return 0
 
 
+_PIPELINES = {
+    "marker": "MuJoCo offscreen renderer + cv2.aruco + cv2.solvePnP (IPPE_SQUARE)",
+    "keypoint_cnn": "MuJoCo offscreen renderer + the keypoint network + PnP",
+    "keypoint_cnn_rgbd": "MuJoCo offscreen renderer (RGB-D) + the keypoint network + PnP + "
+    "ICP on the depth (small_gicp)",
+}
+_PIPELINE_TEXT = {
+    "marker": "cv2.aruco detection with sub-pixel corners, then cv2.solvePnP with "
+    "SOLVEPNP_IPPE_SQUARE.",
+    "keypoint_cnn": "the learned two-stage keypoint network (models/keypoint_cnn) reads the 9 "
+    "keypoints of the gripper's box off the RGB image, then our PnP (solvers.pnp).",
+    "keypoint_cnn_rgbd": "the keypoint network's PnP pose, refined by ICP of the gripper's "
+    "model points against the depth image (small_gicp).",
+}
+
+
 def _rendered(args, argv, policy, env, out) -> int:
-    """--render: the agent and the initial pose with estimates from rendered images."""
+    """--render: initial pose, agent and random actions with estimates from rendered images."""
     import jax
 
     from squeeze_jax import evaluation as E
-    from squeeze_jax import render
     from squeeze_jax import report as R
+    from squeeze_jax.perception import aruco, image_estimators, render, rollout
     from squeeze_jax.training import atomic_write_text
 
-    if env.config.estimator != "marker":
+    family = env.config.estimator
+    name = args.image_estimator or DEFAULT_IMAGE_ESTIMATOR.get(family)
+    if name is None:
         print(
-            f"eval.py: error: --render evaluates marker models (the rendered pipeline is the "
-            f"ArUco one); {args.model} uses {env.config.estimator!r}",
+            f"eval.py: error: {args.model} uses {family!r}; choose an image estimator with "
+            f"--image-estimator ({', '.join(IMAGE_ESTIMATORS)})",
             file=sys.stderr,
         )
         return 2
@@ -271,8 +321,18 @@ def _rendered(args, argv, policy, env, out) -> int:
     t0 = time.time()
     offset = E.VALIDATION_SEED_OFFSET if args.validation else E.EVAL_SEED_OFFSET
     eval_key = offset + args.seed
-    est = render.RenderedMarker(env.scene, strict=True)
-    rdir = out / "rendered"
+    if name == "marker":
+        est = aruco.RenderedMarker(env.scene, strict=True)
+        rdir = out / "rendered"
+    else:
+        kw = {} if args.keypoint_weights is None else {"weights": args.keypoint_weights}
+        try:
+            img_est = image_estimators.image_estimator(name, **kw)
+        except (FileNotFoundError, ValueError) as e:
+            print(f"eval.py: error: {e}", file=sys.stderr)
+            return 2
+        est = image_estimators.RenderedEstimator(env.scene, img_est, strict=True)
+        rdir = out / f"rendered_{name}"
     rdir.mkdir(parents=True, exist_ok=True)
 
     def agent(o, k):
@@ -280,54 +340,64 @@ def _rendered(args, argv, policy, env, out) -> int:
 
     backend = est.renderer.backend
     print(
-        f"{args.model}: rendered marker pipeline ({backend}), "
+        f"{args.model}: rendered pipeline {name} ({backend}), "
         f"{args.episodes} episodes, key {eval_key}",
         flush=True,
     )
-    r = render.rollout(
-        env,
-        agent,
-        jax.random.PRNGKey(eval_key),
-        args.episodes,
-        est,
-        video_dir=rdir / "videos" if args.video else None,
-        video_episodes=args.video,
-    )
-    rollouts = {"initial": r.initial, "agent": r}
+    key = jax.random.PRNGKey(eval_key)
+    rollouts = {}
+    methods = [("agent", agent)]
+    if "random" in [m.strip() for m in args.methods.split(",")]:
+        methods.append(("random", E.random_policy(env)))
+    for m, act in methods:
+        t = time.time()
+        r = rollout.rollout(
+            env,
+            act,
+            key,
+            args.episodes,
+            est,
+            video_dir=rdir / "videos" if (args.video and m == "agent") else None,
+            video_episodes=args.video,
+        )
+        rollouts.setdefault("initial", r.initial)
+        rollouts[m] = r
+        print(f"  {m:14s} {time.time() - t:6.1f} s", flush=True)
     meta = _meta(
         args,
         argv,
         eval_key,
-        "marker, rendered images",
+        f"{name}, rendered images",
         env.config.estimator_seed,
         {"color_sigma": est.color_sigma},
     )
+    r = rollouts["agent"]
     meta.update(
-        pipeline="MuJoCo offscreen renderer + cv2.aruco + cv2.solvePnP (IPPE_SQUARE)",
+        image_estimator=name,
+        pipeline=_PIPELINES[name],
         valid_initial=float(r.initial.est_valid.mean()),
         valid_final=float(r.final.est_valid.mean()),
     )
     rep = R.build_report(env, rollouts, meta, multi_pose_k=args.multi_pose)
-    if args.table4_calibrations:
+    if family == "marker" and args.table4_calibrations:
         n4 = args.viewpoints * args.table4_calibrations
         k4 = jax.random.PRNGKey(eval_key + 500_000)  # Table IV's own held-out poses
-        r4 = render.rollout(env, agent, k4, n4, est)
+        r4 = rollout.rollout(env, agent, k4, n4, est)
         rep["table4"] = R.table_iv(env, {"initial": r4.initial, "agent": r4}, args.viewpoints)
         rep["table4"]["eval_key"] = eval_key + 500_000
     est.close()
     meta["seconds"] = time.time() - t0
     atomic_write_text(rdir / "report.json", json.dumps(rep, indent=2))
-    md = R.to_markdown(rep, "Evaluation report (rendered images)", figures=False)
+    md = R.to_markdown(rep, f"Evaluation report (rendered images, {name})", figures=False)
     extra = [
         "",
         "## Rendered pipeline",
         "",
         f"Every estimate comes from a rendered 640x480 image ({backend} backend, "
-        f"colour noise σ {est.color_sigma}): cv2.aruco detection with sub-pixel corners, then "
-        "cv2.solvePnP with SOLVEPNP_IPPE_SQUARE. The agent was trained on the jitted "
-        "surrogate only. Valid estimates: "
+        f"colour noise σ {est.color_sigma}): {_PIPELINE_TEXT[name]} The agent was trained "
+        f"on the jitted {family!r} surrogate only. Valid estimates: "
         f"{100 * meta['valid_initial']:.1f} % at the initial poses, "
-        f"{100 * meta['valid_final']:.1f} % at the final poses.",
+        f"{100 * meta['valid_final']:.1f} % at the agent's final poses.",
     ]
     if args.video:
         extra += ["", f"Videos of the first {args.video} episodes: `videos/episode_XXX.mp4`."]

@@ -4,29 +4,62 @@ The image pipeline, in the order the data flows:
 
 * ``render``: MuJoCo's offscreen renderer of the eye-to-hand camera (RGB-D, the paper's
   image noise).
+* ``dataset``: domain-randomised rendered frames with keypoint labels, in npz shards
+  (``make_dataset.py``).
+* ``network``: the two-stage keypoint network (flax); ``keypoint_training`` trains it
+  (``train_keypoints.py``).
+* ``keypoints``: image -> keypoints -> PnP: the learned estimator (DOPE analogue).
+* ``rgbd``: ICP refinement of a pose on the depth image (small_gicp; DenseFusion analogue).
 * ``aruco``: the ArUco marker pipeline (cv2.aruco + IPPE_SQUARE PnP).
+* ``image_estimators``: the image estimators by name (``image_estimator(NAME)``) and
+  ``RenderedEstimator``, which renders at ``q`` and then estimates.
 * ``rollout``: episodes whose every estimate comes from a rendered image.
 """
 
-from squeeze_jax.perception import aruco, render, rollout
+from squeeze_jax.perception import (
+    aruco,
+    dataset,
+    image_estimators,
+    keypoints,
+    network,
+    render,
+    rgbd,
+    rollout,
+)
 from squeeze_jax.perception.aruco import (
     T_A_E,
     MarkerDetection,
     RenderedMarker,
     marker_from_image,
 )
-from squeeze_jax.perception.render import Frame, Renderer, RenderError, gl_backend
+from squeeze_jax.perception.image_estimators import (
+    IMAGE_ESTIMATORS,
+    RenderedEstimator,
+    image_estimator,
+)
+from squeeze_jax.perception.keypoints import KeypointEstimator
+from squeeze_jax.perception.render import Frame, ImageDetection, Renderer, RenderError, gl_backend
 
 __all__ = [
+    "IMAGE_ESTIMATORS",
     "Frame",
+    "ImageDetection",
+    "KeypointEstimator",
     "MarkerDetection",
     "RenderError",
+    "RenderedEstimator",
     "RenderedMarker",
     "Renderer",
     "T_A_E",
     "aruco",
+    "dataset",
     "gl_backend",
+    "image_estimator",
+    "image_estimators",
+    "keypoints",
     "marker_from_image",
+    "network",
     "render",
+    "rgbd",
     "rollout",
 ]

@@ -25,6 +25,7 @@ from squeeze_jax.perception.render import (
     ARUCO_DICT,
     ARUCO_ID,
     COLOR_SIGMA,
+    ImageDetection,
     Renderer,
     RenderError,
 )
@@ -170,6 +171,12 @@ class RenderedMarker:
         frame = r.render(q, key, color_sigma=self.color_sigma, depth=False)
         det = marker_from_image(frame.rgb, self.K, side_m=self.side_m, max_rms_px=self.max_rms_px)
         return frame, det
+
+    def estimate_one(self, key, q):
+        """Render ``q`` (6,) and estimate: ``(frame, ImageDetection)`` (for rollouts)."""
+        frame, d = self._one(key, q)
+        T = d.T_C_A @ self.T_A_E if d.valid else np.eye(4)
+        return frame, ImageDetection(T, bool(d.valid), d.corners, d.reason)
 
     def details(self, key, q):
         """Per configuration in ``q`` (..., 6): (frames, detections, T_C_E_hat, valid)."""

@@ -35,6 +35,7 @@ __all__ = [
     "DEPTH_SIGMA_M",
     "RenderError",
     "Frame",
+    "ImageDetection",
     "Renderer",
     "aruco_texture",
     "gl_backend",
@@ -49,6 +50,15 @@ _T_M_ARUCO = np.diag([1.0, -1.0, -1.0, 1.0])  # as estimators._T_M_ARUCO (see th
 
 class RenderError(RuntimeError):
     """No usable headless OpenGL backend, or the renderer could not be built."""
+
+
+class ImageDetection(NamedTuple):
+    """One image estimator's reading of one frame (``perception.image_estimators``)."""
+
+    T_C_E: np.ndarray  # (4, 4) the end-effector in the camera; identity if invalid
+    valid: bool
+    uv: np.ndarray  # (N, 2) the image points it used (marker corners, keypoints)
+    reason: str  # "" if valid
 
 
 class Frame(NamedTuple):

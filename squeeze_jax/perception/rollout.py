@@ -6,20 +6,25 @@ import cv2
 import jax
 import numpy as np
 
-from squeeze_jax.perception.aruco import MarkerDetection, RenderedMarker
-from squeeze_jax.perception.render import ARUCO_ID, RenderError
+from squeeze_jax.perception.render import ARUCO_ID, ImageDetection, RenderError
 
 __all__ = ["rollout"]
 
 
-def _draw_overlay(frame_rgb, det: MarkerDetection, T_C_A_true, K, text_lines):
-    """BGR image with the detected corners, true (thin) and estimated (thick) axes, text."""
+def _draw_overlay(frame_rgb, det: ImageDetection, T_C_E_true, K, text_lines):
+    """BGR image with the detected points, true (thin) and estimated (thick) end-effector
+    axes, and text. Four points (marker corners) are drawn as the marker's quad."""
     img = np.ascontiguousarray(frame_rgb[:, :, ::-1])
-    if np.all(np.isfinite(det.corners)):
+    uv = np.asarray(det.uv, np.float64).reshape(-1, 2)
+    ok = np.all(np.isfinite(uv), -1)
+    if len(uv) == 4 and ok.all():
         cv2.aruco.drawDetectedMarkers(
-            img, [det.corners.reshape(1, 4, 2).astype(np.float32)], np.array([[ARUCO_ID]])
+            img, [uv.reshape(1, 4, 2).astype(np.float32)], np.array([[ARUCO_ID]])
         )
-    for T, thick in ((T_C_A_true, 1), (det.T_C_A if det.valid else None, 3)):
+    else:
+        for p in uv[ok]:
+            cv2.circle(img, (int(round(p[0])), int(round(p[1]))), 3, (0, 255, 255), 1, cv2.LINE_AA)
+    for T, thick in ((T_C_E_true, 1), (det.T_C_E if det.valid else None, 3)):
         if T is None or T[2, 3] <= 0:
             continue
         rvec = cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))[0]
@@ -39,7 +44,7 @@ def rollout(
     act,
     key,
     episodes: int,
-    estimator: RenderedMarker,
+    estimator,
     *,
     video_dir=None,
     video_episodes: int = 0,
@@ -74,7 +79,6 @@ def rollout(
     move = jax.jit(jax.vmap(env.move))
     policy = jax.jit(jax.vmap(act))
     T_C_R = np.asarray(scene.T_C_R, np.float64)
-    T_E_A = np.linalg.inv(estimator.T_A_E)
     K = estimator.K
     n_video = min(int(video_episodes), episodes) if video_dir is not None else 0
     writers = {}
@@ -105,9 +109,9 @@ def rollout(
         T = np.tile(np.eye(4), (len(idx), 1, 1))
         ok = np.zeros(len(idx), bool)
         for j, e in enumerate(idx):
-            frame, det = estimator._one(keys[e], qs[e])
+            frame, det = estimator.estimate_one(keys[e], qs[e])
             ok[j] = det.valid
-            T[j] = det.T_C_A @ estimator.T_A_E if det.valid else np.eye(4)
+            T[j] = det.T_C_E if det.valid else np.eye(4)
             if e in writers and frame is not None:
                 T_R_E = np.asarray(T_R_Es[e], np.float64)
                 a = actions[e] if actions is not None else None
@@ -117,7 +121,7 @@ def rollout(
                     f"hand-eye et {he:.2f} cm" if det.valid else f"invalid: {det.reason}"[:70],
                     "thin axes: truth  thick axes: estimate",
                 ]
-                img = _draw_overlay(frame.rgb, det, T_C_R @ T_R_E @ T_E_A, K, lines)
+                img = _draw_overlay(frame.rgb, det, T_C_R @ T_R_E, K, lines)
                 writers[e].write(img)
         return T, ok
 

@@ -1,0 +1,246 @@
+"""Image estimators by name, and the wrapper that renders at ``q`` and then estimates.
+
+An image estimator is a plain callable on one camera frame,
+``estimate(frame, scene) -> (T_C_E_hat, valid)`` (``frame`` as ``Renderer.render`` returns
+it), with ``detect(frame, scene)`` giving the same estimate with what it read off the image
+(points for overlays, a ``reason`` when invalid). Three are registered:
+
+=====================  ==================================================================
+``marker``             cv2.aruco + IPPE_SQUARE PnP on the 20 cm plate (``aruco``)
+``keypoint_cnn``       the learned two-stage keypoint network + our PnP (``keypoints``), the
+                       DOPE analogue; RGB only
+``keypoint_cnn_rgbd``  ``keypoint_cnn``'s pose refined by ICP of the gripper's model points
+                       against the depth image (``rgbd``, small_gicp), the DenseFusion
+                       analogue
+=====================  ==================================================================
+
+``RenderedEstimator(scene, NAME)`` gives any of them the jitted estimators' signature,
+``est(key, scene, q) -> (T_C_E_hat, valid)``: it renders configuration ``q`` with the
+paper's image noise (from ``key``) and estimates from the frame. Host code, not jittable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from typing import Any
+
+import jax
+import numpy as np
+
+from squeeze_jax.perception import aruco
+from squeeze_jax.perception.render import (
+    COLOR_SIGMA,
+    DEPTH_SIGMA_M,
+    ImageDetection,
+    Renderer,
+    RenderError,
+)
+from squeeze_jax.scene import Scene
+
+__all__ = [
+    "IMAGE_ESTIMATORS",
+    "ImageDetection",
+    "MarkerImageEstimator",
+    "RGBDKeypointEstimator",
+    "RenderedEstimator",
+    "image_estimator",
+]
+
+IMAGE_ESTIMATORS = ("marker", "keypoint_cnn", "keypoint_cnn_rgbd")
+
+
+def _rgb(frame):
+    return getattr(frame, "rgb", frame)
+
+
+@dataclasses.dataclass(eq=False)
+class MarkerImageEstimator:
+    """``marker``: ArUco detection and IPPE_SQUARE PnP, then the nominal plate mounting."""
+
+    side_m: float = 0.2
+    max_rms_px: float = 3.0
+    name: str = "marker"
+    needs_depth: bool = False
+
+    def detect(self, frame, scene: Scene) -> ImageDetection:
+        K = np.asarray(scene.K, np.float64)
+        d = aruco.marker_from_image(_rgb(frame), K, side_m=self.side_m, max_rms_px=self.max_rms_px)
+        T = d.T_C_A @ aruco.T_A_E(scene) if d.valid else np.eye(4)
+        return ImageDetection(T, bool(d.valid), d.corners, d.reason)
+
+    def __call__(self, frame, scene: Scene):
+        d = self.detect(frame, scene)
+        return d.T_C_E, d.valid
+
+
+@dataclasses.dataclass(eq=False)
+class RGBDKeypointEstimator:
+    """``keypoint_cnn_rgbd``: the keypoint network's pose, refined by ICP on the depth.
+
+    The RGB estimate seeds ``rgbd.refine`` (the gripper's model points registered to the
+    depth pixels around it by small_gicp). Invalid if the RGB estimate is, or if the
+    refinement fails (too few depth points, no convergence, a correction beyond its
+    bounds); with ``fallback=True`` a failed refinement keeps the RGB pose instead.
+    """
+
+    keypoints: Any = None  # a KeypointEstimator (None: the shipped network)
+    fallback: bool = False
+    refine_kwargs: dict = dataclasses.field(default_factory=dict)
+    name: str = "keypoint_cnn_rgbd"
+    needs_depth: bool = True
+
+    def __post_init__(self):
+        if self.keypoints is None:
+            from squeeze_jax.perception.keypoints import KeypointEstimator
+
+            self.keypoints = KeypointEstimator()
+
+    def detect(self, frame, scene: Scene) -> ImageDetection:
+        from squeeze_jax.perception import rgbd
+
+        depth = getattr(frame, "depth", None)
+        if depth is None:
+            raise ValueError(
+                "frame: keypoint_cnn_rgbd needs a depth image (render with depth=True)"
+            )
+        d = self.keypoints.detect(frame, scene)
+        if not d.valid:
+            return ImageDetection(np.eye(4), False, d.uv, d.reason)
+        r = rgbd.refine(
+            depth,
+            np.asarray(scene.K, np.float64),
+            d.T_C_E,
+            np.asarray(scene.points_E, np.float64),
+            normals_E=np.asarray(scene.normals_E, np.float64),
+            **self.refine_kwargs,
+        )
+        if r.valid:
+            return ImageDetection(np.asarray(r.T_C_E, np.float64), True, d.uv, "")
+        if self.fallback:
+            return ImageDetection(d.T_C_E, True, d.uv, "")
+        return ImageDetection(np.eye(4), False, d.uv, f"depth refinement: {r.reason}")
+
+    def __call__(self, frame, scene: Scene):
+        d = self.detect(frame, scene)
+        return d.T_C_E, d.valid
+
+
+@dataclasses.dataclass(eq=False)
+class _KeypointAdapter:
+    """``keypoint_cnn``: ``KeypointEstimator`` with the common ``ImageDetection`` output."""
+
+    inner: Any
+    name: str = "keypoint_cnn"
+    needs_depth: bool = False
+
+    def detect(self, frame, scene: Scene) -> ImageDetection:
+        d = self.inner.detect(frame, scene)
+        return ImageDetection(d.T_C_E, d.valid, d.uv, d.reason)
+
+    def __call__(self, frame, scene: Scene):
+        d = self.detect(frame, scene)
+        return d.T_C_E, d.valid
+
+
+def image_estimator(name: str, **kwargs):
+    """The image-level estimator ``NAME`` (one of ``IMAGE_ESTIMATORS``):
+    ``estimate(frame, scene) -> (T_C_E_hat, valid)``.
+
+    ``kwargs`` go to its constructor: ``MarkerImageEstimator`` for ``marker``;
+    ``KeypointEstimator`` (``weights=`` a path or ``KeypointWeights``, thresholds) for
+    ``keypoint_cnn``; for ``keypoint_cnn_rgbd``, ``weights=`` and the thresholds go to the
+    keypoint network and ``fallback=`` / ``refine_kwargs=`` to ``RGBDKeypointEstimator``.
+    """
+    if name == "marker":
+        return MarkerImageEstimator(**kwargs)
+    if name in ("keypoint_cnn", "keypoint_cnn_rgbd"):
+        from squeeze_jax.perception.keypoints import KeypointEstimator
+
+        rgbd_kw = {k: kwargs.pop(k) for k in ("fallback", "refine_kwargs") if k in kwargs}
+        if name == "keypoint_cnn" and rgbd_kw:
+            raise ValueError(f"keypoint_cnn: unknown arguments {sorted(rgbd_kw)}")
+        kp = KeypointEstimator(**kwargs)
+        if name == "keypoint_cnn":
+            return _KeypointAdapter(kp)
+        return RGBDKeypointEstimator(kp, **rgbd_kw)
+    raise ValueError(f"name: one of {IMAGE_ESTIMATORS}, got {name!r}")
+
+
+@dataclasses.dataclass(eq=False)
+class RenderedEstimator:
+    """Render at ``q``, then estimate: ``est(key, scene, q) -> (T_C_E_hat, valid)``.
+
+    The signature of the jitted estimators, on the host: ``q`` (..., 6); ``key`` seeds the
+    image noise, one subkey per configuration (as ``Estimator.__call__`` splits it).
+    ``estimator`` is a name in ``IMAGE_ESTIMATORS`` or an image estimator object. If no
+    OpenGL backend is available the first call warns and every estimate is invalid
+    (``strict=True`` raises instead).
+    """
+
+    scene: Scene
+    estimator: Any = "marker"
+    color_sigma: float = COLOR_SIGMA
+    depth_sigma_m: float = DEPTH_SIGMA_M
+    strict: bool = False
+    renderer_kwargs: dict = dataclasses.field(default_factory=dict)
+    _renderer: Any = dataclasses.field(default=None, repr=False)
+    _error: str | None = dataclasses.field(default=None, repr=False)
+
+    def __post_init__(self):
+        if isinstance(self.estimator, str):
+            self.estimator = image_estimator(self.estimator)
+        self.name = f"{getattr(self.estimator, 'name', 'image')}_rendered"
+        self.K = np.asarray(self.scene.K, np.float64)
+        self.renderer_kwargs = {"marker": self.estimator.name == "marker", **self.renderer_kwargs}
+
+    @property
+    def renderer(self) -> Renderer | None:
+        if self._renderer is None and self._error is None:
+            try:
+                self._renderer = Renderer(self.scene, **self.renderer_kwargs)
+            except RenderError as e:
+                if self.strict:
+                    raise
+                self._error = str(e)
+                warnings.warn(f"{e} All rendered estimates are invalid.", stacklevel=3)
+        return self._renderer
+
+    def estimate_one(self, key, q):
+        """Render ``q`` (6,) and estimate: ``(frame, ImageDetection)``."""
+        r = self.renderer
+        if r is None:
+            return None, ImageDetection(np.eye(4), False, np.zeros((0, 2)), self._error or "")
+        depth = bool(getattr(self.estimator, "needs_depth", False))
+        frame = r.render(
+            q, key, color_sigma=self.color_sigma, depth_sigma_m=self.depth_sigma_m, depth=depth
+        )
+        d = self.estimator.detect(frame, self.scene)
+        return frame, ImageDetection(np.asarray(d.T_C_E, np.float64), bool(d.valid), d.uv, d.reason)
+
+    def details(self, key, q):
+        """Per configuration in ``q`` (..., 6): (frames, detections, T_C_E_hat, valid)."""
+        q = np.asarray(q, np.float64)
+        if q.ndim < 1 or q.shape[-1] != 6:
+            raise ValueError(f"q: shape (..., 6), got {q.shape}")
+        flat = q.reshape(-1, 6)
+        keys = jax.random.split(key, max(len(flat), 1))[: len(flat)]
+        frames, dets = [], []
+        for k, qq in zip(keys, flat):
+            f, d = self.estimate_one(k, qq)
+            frames.append(f)
+            dets.append(d)
+        T = np.stack([d.T_C_E for d in dets]) if dets else np.zeros((0, 4, 4))
+        valid = np.array([d.valid for d in dets], bool)
+        return frames, dets, T.reshape(q.shape[:-1] + (4, 4)), valid.reshape(q.shape[:-1])
+
+    def __call__(self, key, scene: Scene, q):
+        if scene is not self.scene:
+            raise ValueError("scene: this RenderedEstimator was built for another scene")
+        _, _, T, valid = self.details(key, q)
+        return T, valid
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,314 @@
+"""The learned keypoint estimator: image -> 9 keypoints -> PnP -> ``(T_C_E_hat, valid)``.
+
+The DOPE analogue (Tremblay et al., CoRL 2018; paper Sec. IV-A): ``network.CoarseNet``
+finds the gripper in the whole frame, ``network.FineNet`` reads the 8 corners of the
+gripper's box and its centroid (``scene.keypoints_E``) off belief maps in a full-resolution
+window around it, and our PnP (``solvers.pnp``) turns the confident keypoints into the
+end-effector pose. The estimate sees only the image: no true pose, no robot pose.
+
+* ``predict(weights, rgb)``: the batched, jittable forward pass, (B, 480, 640, 3) uint8 ->
+  keypoints (B, 9, 2) full-resolution pixels, their confidences (B, 9) and the centroid's
+  coarse confidence (B,).
+* ``KeypointEstimator(weights)``: the image-level estimator,
+  ``est(frame, scene) -> (T_C_E_hat, valid)`` (``frame`` as ``Renderer.render`` returns
+  it); ``est.detect(frame, scene)`` also gives the keypoints and a reason when invalid.
+* ``load_weights(path)`` / ``save_weights``: the network file (flax msgpack), with a clear
+  error naming the file and the command that makes it.
+
+The shipped network is ``models/keypoint_cnn/keypoint_net.msgpack``, made by the command in
+``models/keypoint_cnn/TRAIN_COMMAND``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from squeeze_jax.perception import network as net
+
+__all__ = [
+    "DEFAULT_WEIGHTS",
+    "KeypointDetection",
+    "KeypointEstimator",
+    "KeypointWeights",
+    "MAKE_COMMAND",
+    "load_weights",
+    "predict",
+    "save_weights",
+]
+
+_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_WEIGHTS = _ROOT / "models" / "keypoint_cnn" / "keypoint_net.msgpack"
+MAKE_COMMAND = "python make_dataset.py && python train_keypoints.py"
+FRAME_SHAPE = (480, 640, 3)
+_PAD = net.FINE_WINDOW  # zero padding around the frame, so any window can be cut
+
+
+@dataclasses.dataclass(frozen=True)
+class KeypointWeights:
+    """Both stages' parameters and the architecture that reads them."""
+
+    coarse: Any
+    fine: Any
+    coarse_width: int = 16
+    fine_width: int = 16
+    meta: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def nets(self):
+        return net.CoarseNet(self.coarse_width), net.FineNet(self.fine_width)
+
+    def n_params(self) -> int:
+        return int(sum(np.size(p) for p in jax.tree.leaves((self.coarse, self.fine))))
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _missing(path, why: str) -> str:
+    return (
+        f"{path}: {why}. The keypoint network is made by `{MAKE_COMMAND}` "
+        "(models/keypoint_cnn/TRAIN_COMMAND has the exact command of the shipped one)."
+    )
+
+
+def save_weights(path, w: KeypointWeights) -> None:
+    """Write ``w`` to ``path`` atomically (flax msgpack)."""
+    from squeeze_jax.training import atomic_write_bytes
+
+    blob = {
+        "format": "squeeze_jax.keypoint_net/1",
+        "coarse_width": w.coarse_width,
+        "fine_width": w.fine_width,
+        "meta": json.dumps(w.meta),
+        "coarse": jax.tree.map(np.asarray, w.coarse),
+        "fine": jax.tree.map(np.asarray, w.fine),
+    }
+    atomic_write_bytes(Path(path), serialization.msgpack_serialize(blob))
+
+
+def load_weights(path=None) -> KeypointWeights:
+    """Read a keypoint network file (default ``DEFAULT_WEIGHTS``).
+
+    A missing, unreadable or corrupt file raises ``FileNotFoundError`` / ``ValueError``
+    naming the file and the command that makes it.
+    """
+    path = Path(DEFAULT_WEIGHTS if path is None else path)
+    if not path.is_file():
+        raise FileNotFoundError(_missing(path, "no such file"))
+    try:
+        blob = serialization.msgpack_restore(path.read_bytes())
+        if not isinstance(blob, dict) or blob.get("format") != "squeeze_jax.keypoint_net/1":
+            raise ValueError("not a squeeze_jax keypoint network file")
+        w = KeypointWeights(
+            coarse=jax.tree.map(jnp.asarray, blob["coarse"]),
+            fine=jax.tree.map(jnp.asarray, blob["fine"]),
+            coarse_width=int(blob["coarse_width"]),
+            fine_width=int(blob["fine_width"]),
+            meta=json.loads(blob["meta"]),
+        )
+        _check_params(w)
+    except Exception as e:  # noqa: BLE001 - any failure to read means a corrupt file
+        raise ValueError(_missing(path, f"unreadable or corrupt ({type(e).__name__}: {e})")) from e
+    return w
+
+
+def _check_params(w: KeypointWeights) -> None:
+    """The parameters have the shapes the architecture expects."""
+    coarse, fine = w.nets
+    ref_c = jax.eval_shape(coarse.init, jax.random.PRNGKey(0), jnp.zeros((1, *net.COARSE_IN, 3)))
+    ref_f = jax.eval_shape(
+        fine.init, jax.random.PRNGKey(0), jnp.zeros((1, net.FINE_IN, net.FINE_IN, 3))
+    )
+    for name, got, ref in (("coarse", w.coarse, ref_c), ("fine", w.fine, ref_f)):
+        gs = jax.tree.map(np.shape, got)
+        rs = jax.tree.map(lambda s: s.shape, ref)
+        if gs != rs:
+            raise ValueError(f"{name} stage parameters do not match the architecture")
+
+
+# --------------------------------------------------------------------------- forward pass
+
+
+def _block_mean(x, f: int):
+    """(..., H, W, C) -> (..., H/f, W/f, C): the f x f block mean (cv2.INTER_AREA for an
+    integer factor), rounded back to uint8 as the dataset's images are."""
+    *b, h, w, c = x.shape
+    y = x.astype(jnp.float32).reshape(*b, h // f, f, w // f, f, c).mean(axis=(-4, -2))
+    return jnp.clip(jnp.round(y), 0, 255).astype(jnp.uint8)
+
+
+def window_origin(center_xy):
+    """Integer top-left (x0, y0) of the fine window centred at ``center_xy`` (..., 2)."""
+    return jnp.round(center_xy - (net.FINE_WINDOW - 1) / 2.0).astype(jnp.int32)
+
+
+def _predict_one(w: KeypointWeights, rgb):
+    coarse, fine = w.nets
+    small = _block_mean(rgb, 4)
+    logits_c = coarse.apply(w.coarse, small[None])[0]
+    c_cells, c_conf = net.decode(logits_c)
+    s = net.COARSE_STRIDE
+    center = s * (c_cells + 0.5) - 0.5
+    xy0 = window_origin(center)
+    lo = -_PAD
+    hi = jnp.array([FRAME_SHAPE[1], FRAME_SHAPE[0]]) - net.FINE_WINDOW + _PAD
+    xy0 = jnp.clip(xy0, lo, hi)
+    padded = jnp.pad(rgb, ((_PAD, _PAD), (_PAD, _PAD), (0, 0)))
+    win = jax.lax.dynamic_slice(
+        padded, (xy0[1] + _PAD, xy0[0] + _PAD, 0), (net.FINE_WINDOW, net.FINE_WINDOW, 3)
+    )
+    crop = _block_mean(win, net.FINE_WINDOW // net.FINE_IN)
+    logits_f = fine.apply(w.fine, crop[None])[0]
+    kp_cells, conf = net.decode(logits_f)
+    uv = xy0.astype(jnp.float32) + net.FINE_STRIDE * (kp_cells + 0.5) - 0.5
+    return uv, conf, c_conf, center
+
+
+def predict(w: KeypointWeights, rgb):
+    """The forward pass on a batch of frames (jittable; vmapped over the batch).
+
+    ``rgb``: (B, 480, 640, 3) uint8. Returns ``(uv (B, 9, 2), confidence (B, 9),
+    coarse_confidence (B,), center (B, 2))``: keypoints in full-resolution pixels (OpenCV
+    convention), the belief mass at each keypoint's peak, and the centroid belief mass and
+    position of the coarse stage.
+    """
+    return jax.vmap(lambda im: _predict_one(w, im))(rgb)
+
+
+def _check_frame_rgb(frame) -> np.ndarray:
+    rgb = getattr(frame, "rgb", frame)
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8:
+        raise ValueError(f"frame.rgb: uint8 (480, 640, 3), got dtype {rgb.dtype}")
+    if rgb.shape != FRAME_SHAPE:
+        raise ValueError(f"frame.rgb: uint8 (480, 640, 3), got shape {rgb.shape}")
+    return rgb
+
+
+# --------------------------------------------------------------------------- estimator
+
+
+class KeypointDetection(NamedTuple):
+    """What ``KeypointEstimator.detect`` read off one frame."""
+
+    T_C_E: np.ndarray  # (4, 4) the estimate; identity if invalid
+    valid: bool
+    uv: np.ndarray  # (9, 2) keypoints (full-resolution pixels)
+    confidence: np.ndarray  # (9,) belief mass at each peak
+    used: np.ndarray  # (9,) keypoints given to PnP
+    rms_px: float  # PnP reprojection rms over the used keypoints; NaN if invalid
+    reason: str  # "" if valid
+
+
+@functools.lru_cache(maxsize=8)
+def _pnp_fn(iters: int, max_rms_px: float):
+    from squeeze_jax import solvers
+
+    def f(K, P, uv, w):
+        T, ok = solvers._pnp(K, P, uv, w, max_rms_px, iters=iters, fast=False)
+        proj = (K @ (T[:3, :3] @ P.T + T[:3, 3:])).T
+        e = jnp.linalg.norm(proj[:, :2] / proj[:, 2:] - uv, axis=-1)
+        rms = jnp.sqrt(jnp.sum(w * e**2) / jnp.maximum(jnp.sum(w), 1.0))
+        return T, ok, rms
+
+    return jax.jit(jax.vmap(f, in_axes=(None, None, 0, 0)))
+
+
+@dataclasses.dataclass(eq=False)
+class KeypointEstimator:
+    """The learned keypoint estimator on images: ``est(frame, scene) -> (T_C_E_hat, valid)``.
+
+    Keypoints whose belief mass at the peak is below ``min_confidence`` are left out of
+    PnP; the estimate is invalid (``reason`` says why) if the coarse stage's centroid
+    belief is below ``min_coarse_confidence`` (no gripper found), fewer than
+    ``min_keypoints`` keypoints are confident, or PnP fails (reprojection rms above
+    ``max_rms_px``, or no solution). ``weights``: a ``KeypointWeights``, a path, or None for
+    the shipped network.
+    """
+
+    weights: Any = None
+    min_confidence: float = 0.3
+    min_coarse_confidence: float = 0.3
+    min_keypoints: int = 6
+    max_rms_px: float = 8.0
+    pnp_iters: int = 15
+    name: str = "keypoint_cnn"
+
+    def __post_init__(self):
+        if not isinstance(self.weights, KeypointWeights):
+            self.weights = load_weights(self.weights)
+        w = self.weights
+        self._fwd = jax.jit(
+            lambda c, f, rgb: predict(KeypointWeights(c, f, w.coarse_width, w.fine_width), rgb)
+        )
+
+    def forward(self, rgb):
+        """The jitted batched forward pass on (B, 480, 640, 3) uint8 frames (numpy out)."""
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 4 or rgb.shape[1:] != FRAME_SHAPE or rgb.dtype != np.uint8:
+            raise ValueError(f"rgb: uint8 (B, 480, 640, 3), got {rgb.dtype} {rgb.shape}")
+        out = self._fwd(self.weights.coarse, self.weights.fine, jnp.asarray(rgb))
+        return tuple(np.asarray(x) for x in out)
+
+    def detect_batch(self, rgb, scene) -> list[KeypointDetection]:
+        """``detect`` for a batch of frames (B, 480, 640, 3) uint8, one forward pass."""
+        uv, conf, c_conf, _ = self.forward(rgb)
+        used = conf >= self.min_confidence
+        K = jnp.asarray(scene.K, jnp.float32)
+        P = jnp.asarray(scene.keypoints_E, jnp.float32)
+        T, ok, rms = _pnp_fn(int(self.pnp_iters), float(self.max_rms_px))(
+            K, P, jnp.asarray(uv, jnp.float32), jnp.asarray(used, jnp.float32)
+        )
+        T, ok, rms = np.asarray(T, np.float64), np.asarray(ok), np.asarray(rms)
+        out = []
+        for b in range(len(uv)):
+            n_used = int(used[b].sum())
+            if c_conf[b] < self.min_coarse_confidence:
+                reason = f"no gripper found (centroid belief {c_conf[b]:.2f})"
+            elif n_used < self.min_keypoints:
+                reason = f"{n_used} confident keypoints < {self.min_keypoints}"
+            elif not ok[b]:
+                reason = f"PnP failed (reprojection rms {rms[b]:.1f} px)"
+            else:
+                reason = ""
+            valid = reason == ""
+            out.append(
+                KeypointDetection(
+                    T[b] if valid else np.eye(4),
+                    valid,
+                    uv[b].astype(np.float64),
+                    conf[b].astype(np.float64),
+                    used[b],
+                    float(rms[b]) if valid else float("nan"),
+                    reason,
+                )
+            )
+        return out
+
+    def detect(self, frame, scene) -> KeypointDetection:
+        """Keypoints and pose from one frame (``Frame`` or uint8 (480, 640, 3) RGB)."""
+        _check_scene(scene)
+        rgb = _check_frame_rgb(frame)
+        return self.detect_batch(rgb[None], scene)[0]
+
+    def __call__(self, frame, scene):
+        d = self.detect(frame, scene)
+        return d.T_C_E, d.valid
+
+
+def _check_scene(scene) -> None:
+    from squeeze_jax.scene import Scene
+
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene: a squeeze_jax Scene (sj.load_scene()), got {type(scene)}")
+    if tuple(scene.image_size) != (FRAME_SHAPE[1], FRAME_SHAPE[0]):
+        raise ValueError(f"scene: the network reads 640x480 frames, scene has {scene.image_size}")
