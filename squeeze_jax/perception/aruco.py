@@ -13,7 +13,6 @@ the camera), M the plate's MJCF frame, E the end-effector.
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from typing import Any, NamedTuple
 
 import cv2
@@ -26,8 +25,7 @@ from squeeze_jax.perception.render import (
     ARUCO_ID,
     COLOR_SIGMA,
     ImageDetection,
-    Renderer,
-    RenderError,
+    RendersAtQ,
 )
 from squeeze_jax.scene import Scene
 
@@ -51,7 +49,6 @@ class MarkerDetection(NamedTuple):
     corners: np.ndarray  # (4, 2) refined corners in IPPE_SQUARE order; NaN if not detected
     rms_px: float  # reprojection rms of the PnP solution; NaN if invalid
     reason: str  # "" if valid
-
 
 
 # --------------------------------------------------------------------------- estimation
@@ -123,7 +120,7 @@ def marker_from_image(
 
 
 @dataclasses.dataclass(eq=False)
-class RenderedMarker:
+class RenderedMarker(RendersAtQ):
     """The image-based marker estimator: render, detect, solve. Not jittable (host code).
 
     ``estimate(key, scene, q) -> (T_C_E_hat, valid)`` with numpy outputs (..., 4, 4) and
@@ -150,18 +147,6 @@ class RenderedMarker:
         self.T_A_E = T_A_E(self.scene)
         self.K = np.asarray(self.scene.K, np.float64)
 
-    @property
-    def renderer(self) -> Renderer | None:
-        if self._renderer is None and self._error is None:
-            try:
-                self._renderer = Renderer(self.scene, **self.renderer_kwargs)
-            except RenderError as e:
-                if self.strict:
-                    raise
-                self._error = str(e)
-                warnings.warn(f"{e} All rendered estimates are invalid.", stacklevel=3)
-        return self._renderer
-
     def _one(self, key, q):
         r = self.renderer
         if r is None:
@@ -178,32 +163,9 @@ class RenderedMarker:
         T = d.T_C_A @ self.T_A_E if d.valid else np.eye(4)
         return frame, ImageDetection(T, bool(d.valid), d.corners, d.reason)
 
-    def details(self, key, q):
-        """Per configuration in ``q`` (..., 6): (frames, detections, T_C_E_hat, valid)."""
-        q = np.asarray(q, np.float64)
-        if q.ndim < 1 or q.shape[-1] != 6:
-            raise ValueError(f"q: shape (..., 6), got {q.shape}")
-        flat = q.reshape(-1, 6)
-        keys = jax.random.split(key, max(len(flat), 1))[: len(flat)]
-        frames, dets = [], []
-        for k, qq in zip(keys, flat):
-            f, d = self._one(k, qq)
-            frames.append(f)
-            dets.append(d)
-        T = np.stack([d.T_C_A @ self.T_A_E if d.valid else np.eye(4) for d in dets])
-        valid = np.array([d.valid for d in dets], bool)
-        return frames, dets, T.reshape(q.shape[:-1] + (4, 4)), valid.reshape(q.shape[:-1])
-
-    def __call__(self, key, scene: Scene, q):
-        if scene is not self.scene:
-            raise ValueError("scene: RenderedMarker was built for another scene")
-        _, _, T, valid = self.details(key, q)
-        return T, valid
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+    def _estimate(self, key, q):
+        frame, d = self._one(key, q)
+        return frame, d, (d.T_C_A @ self.T_A_E if d.valid else np.eye(4)), bool(d.valid)
 
 
 # --------------------------------------------------------------------------- comparison
@@ -365,5 +327,3 @@ def plot_comparison(cmp: dict, path) -> None:
     fig.suptitle(f"End-effector error per pose, {int(b.sum())} poses: rendered ArUco vs surrogate")
     fig.tight_layout()
     _save(fig, path)
-
-

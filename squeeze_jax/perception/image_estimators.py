@@ -22,10 +22,8 @@ paper's image noise (from ``key``) and estimates from the frame. Host code, not 
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from typing import Any
 
-import jax
 import numpy as np
 
 from squeeze_jax.perception import aruco
@@ -33,8 +31,7 @@ from squeeze_jax.perception.render import (
     COLOR_SIGMA,
     DEPTH_SIGMA_M,
     ImageDetection,
-    Renderer,
-    RenderError,
+    RendersAtQ,
 )
 from squeeze_jax.scene import Scene
 
@@ -168,7 +165,7 @@ def image_estimator(name: str, **kwargs):
 
 
 @dataclasses.dataclass(eq=False)
-class RenderedEstimator:
+class RenderedEstimator(RendersAtQ):
     """Render at ``q``, then estimate: ``est(key, scene, q) -> (T_C_E_hat, valid)``.
 
     The signature of the jitted estimators, on the host: ``q`` (..., 6); ``key`` seeds the
@@ -194,18 +191,6 @@ class RenderedEstimator:
         self.K = np.asarray(self.scene.K, np.float64)
         self.renderer_kwargs = {"marker": self.estimator.name == "marker", **self.renderer_kwargs}
 
-    @property
-    def renderer(self) -> Renderer | None:
-        if self._renderer is None and self._error is None:
-            try:
-                self._renderer = Renderer(self.scene, **self.renderer_kwargs)
-            except RenderError as e:
-                if self.strict:
-                    raise
-                self._error = str(e)
-                warnings.warn(f"{e} All rendered estimates are invalid.", stacklevel=3)
-        return self._renderer
-
     def estimate_one(self, key, q):
         """Render ``q`` (6,) and estimate: ``(frame, ImageDetection)``."""
         r = self.renderer
@@ -218,29 +203,6 @@ class RenderedEstimator:
         d = self.estimator.detect(frame, self.scene)
         return frame, ImageDetection(np.asarray(d.T_C_E, np.float64), bool(d.valid), d.uv, d.reason)
 
-    def details(self, key, q):
-        """Per configuration in ``q`` (..., 6): (frames, detections, T_C_E_hat, valid)."""
-        q = np.asarray(q, np.float64)
-        if q.ndim < 1 or q.shape[-1] != 6:
-            raise ValueError(f"q: shape (..., 6), got {q.shape}")
-        flat = q.reshape(-1, 6)
-        keys = jax.random.split(key, max(len(flat), 1))[: len(flat)]
-        frames, dets = [], []
-        for k, qq in zip(keys, flat):
-            f, d = self.estimate_one(k, qq)
-            frames.append(f)
-            dets.append(d)
-        T = np.stack([d.T_C_E for d in dets]) if dets else np.zeros((0, 4, 4))
-        valid = np.array([d.valid for d in dets], bool)
-        return frames, dets, T.reshape(q.shape[:-1] + (4, 4)), valid.reshape(q.shape[:-1])
-
-    def __call__(self, key, scene: Scene, q):
-        if scene is not self.scene:
-            raise ValueError("scene: this RenderedEstimator was built for another scene")
-        _, _, T, valid = self.details(key, q)
-        return T, valid
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+    def _estimate(self, key, q):
+        frame, d = self.estimate_one(key, q)
+        return frame, d, d.T_C_E, d.valid

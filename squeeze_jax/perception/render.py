@@ -66,8 +66,6 @@ class Frame(NamedTuple):
     depth: np.ndarray | None  # (H, W) float32, metres along the optical axis
 
 
-
-
 # --------------------------------------------------------------------------- backend
 
 
@@ -363,6 +361,54 @@ class Renderer:
             pass
 
 
+class RendersAtQ:
+    """Shared by the estimators that render at ``q`` and then estimate (``RenderedMarker``,
+    ``RenderedEstimator``): a renderer built on first use, and the loop over configurations.
+
+    Subclasses are dataclasses with the fields ``scene``, ``strict``, ``renderer_kwargs``,
+    ``_renderer`` and ``_error``, and a method ``_estimate(key, q) -> (frame, detection,
+    T_C_E_hat, valid)`` for one configuration. Without an OpenGL backend the first use warns
+    and every estimate is invalid (``strict=True`` raises instead).
+    """
+
+    @property
+    def renderer(self) -> Renderer | None:
+        if self._renderer is None and self._error is None:
+            try:
+                self._renderer = Renderer(self.scene, **self.renderer_kwargs)
+            except RenderError as e:
+                if self.strict:
+                    raise
+                self._error = str(e)
+                warnings.warn(f"{e} All rendered estimates are invalid.", stacklevel=3)
+        return self._renderer
+
+    def details(self, key, q):
+        """Per configuration in ``q`` (..., 6): (frames, detections, T_C_E_hat, valid)."""
+        q = np.asarray(q, np.float64)
+        if q.ndim < 1 or q.shape[-1] != 6:
+            raise ValueError(f"q: shape (..., 6), got {q.shape}")
+        flat = q.reshape(-1, 6)
+        keys = jax.random.split(key, max(len(flat), 1))[: len(flat)]
+        out = [self._estimate(k, qq) for k, qq in zip(keys, flat)]
+        frames = [o[0] for o in out]
+        dets = [o[1] for o in out]
+        T = np.stack([o[2] for o in out]) if out else np.zeros((0, 4, 4))
+        valid = np.array([o[3] for o in out], bool)
+        return frames, dets, T.reshape(q.shape[:-1] + (4, 4)), valid.reshape(q.shape[:-1])
+
+    def __call__(self, key, scene: Scene, q):
+        if scene is not self.scene:
+            raise ValueError(f"scene: this {type(self).__name__} was built for another scene")
+        _, _, T, valid = self.details(key, q)
+        return T, valid
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
 def _rng(key) -> np.random.Generator:
     if isinstance(key, int | np.integer):
         return np.random.default_rng(int(key))
@@ -372,5 +418,3 @@ def _rng(key) -> np.random.Generator:
         else key
     )
     return np.random.default_rng(data.astype(np.uint32).ravel().tolist())
-
-
