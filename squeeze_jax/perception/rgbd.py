@@ -314,8 +314,13 @@ def _register(pts_C, model_E, T0, opts, k_neighbors, max_iterations):
         if not np.all(np.isfinite(T)):
             return None, "registration returned a non-finite transform"
     T = np.linalg.inv(T) if d2m else T
-    if not bool(transform_p(T, 1e-6)):
+    # small_gicp's rotations are orthonormal to a few 1e-6 (measured up to 3.8e-6): accept
+    # float32-level rounding (our float32 tolerance, 1e-4) and project onto SO(3).
+    if not bool(transform_p(T, 1e-4)):
         return None, "registration returned a non-rigid transform"
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    T = T.copy()
+    T[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     return T, converged
 
 
