@@ -230,7 +230,14 @@ def build_report(env: Env, rollouts: dict, meta: dict, multi_pose_k: int = 10) -
             continue
         states = rollouts[name] if name == "initial" else rollouts[name].final
         err = _errors(env, states)
-        row = {t: _stats(*err[t], err["add"]) for t in ("hand_eye", "end_effector")}
+        # Table I is over the valid estimates (an invalid one has no pose to score; its
+        # placeholder would add metres); Table II's ADD counts an invalid one as +inf.
+        ok = np.asarray(states.est_valid, bool)
+        row = {
+            t: _stats(*(np.asarray(e)[ok] for e in err[t]), err["add"])
+            for t in ("hand_eye", "end_effector")
+        }
+        row["valid"] = float(ok.mean())
         if name != "initial":
             r = rollouts[name]
             row["stopped"] = float(jnp.mean(r.stopped))
@@ -322,6 +329,14 @@ def to_markdown(rep: dict, title: str = "Evaluation report", figures: bool = Tru
             p = _paper_row(fam, m, target)
             if p:
                 lines.append(p)
+        partial = {m: row["valid"] for m, row in methods.items() if row.get("valid", 1.0) < 1.0}
+        if partial:
+            lines += [
+                "",
+                "Over the valid estimates only; valid: "
+                + ", ".join(f"{LABELS[m]} {100 * v:.1f} %" for m, v in partial.items())
+                + " (the others 100 %).",
+            ]
         lines.append("")
     if "relative_reduction" in rep:
         rr = rep["relative_reduction"]

@@ -252,3 +252,27 @@ def test_marker_image_estimator_is_the_aruco_pipeline(scene):
     re.close()
     np.testing.assert_allclose(T2, T_ref, atol=1e-12)
     np.testing.assert_array_equal(ok2, ok_ref)
+
+
+def test_eval_render_cli_with_the_keypoint_network(tmp_path):
+    _gl_or_skip()
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("eval_cli", root / "eval.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    out = tmp_path / "ev"
+    args = ["--model", str(root / "models" / "keypoint"), "--render", "--episodes", "2"]
+    rc = cli.main([*args, "--methods", "agent", "--out", str(out)])
+    assert rc == 0
+    rep = json.loads((out / "rendered_keypoint_cnn" / "report.json").read_text())
+    assert set(rep["methods"]) == {"initial", "agent"}
+    assert rep["meta"]["image_estimator"] == "keypoint_cnn"
+    assert 0.0 <= rep["methods"]["initial"]["valid"] <= 1.0
+    # A zero-shot model has no default image estimator; a missing weights file is named.
+    assert cli.main(["--model", str(root / "models" / "zero_shot"), "--render"]) == 2
+    bad = ["--keypoint-weights", str(tmp_path / "none.msgpack"), "--out", str(out)]
+    assert cli.main([*args, *bad]) == 2

@@ -235,7 +235,7 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
     )
     assert rc == 0
     rep = json.loads((out / "rendered" / "report.json").read_text())
-    assert set(rep["methods"]) == {"initial", "agent"}
+    assert set(rep["methods"]) == {"initial", "agent", "random"}
     assert rep["meta"]["valid_initial"] == 1.0
     md = (out / "rendered" / "report.md").read_text()
     assert "rendered images" in md and "IPPE_SQUARE" in md
