@@ -255,11 +255,11 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
     assert np.all(np.asarray(r.length) == 1) and np.all(np.asarray(r.stopped))
     np.testing.assert_array_equal(np.asarray(r.final.q), np.asarray(r.initial.q))
     est.close()
-    # A non-marker model is refused with a clear message.
+    # A model with no default image estimator (zero_shot) is refused with a clear message.
     rc = cli.main(
         [
             "--model",
-            str(root / "models" / "depth"),
+            str(root / "models" / "zero_shot"),
             "--render",
             "--episodes",
             "1",
