@@ -49,7 +49,6 @@ import sys
 import time
 from pathlib import Path
 
-IMAGE_ESTIMATORS = ("marker", "keypoint_cnn", "keypoint_cnn_rgbd")
 DEFAULT_IMAGE_ESTIMATOR = {
     "marker": "marker",
     "keypoint": "keypoint_cnn",
@@ -68,6 +67,7 @@ ABLATIONS = {
 
 def _parser():
     from squeeze_jax.estimators import FAMILIES
+    from squeeze_jax.perception import IMAGE_ESTIMATORS
 
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -309,7 +309,7 @@ def _rendered(args, argv, policy, env, out) -> int:
     if name is None:
         print(
             f"eval.py: error: {args.model} uses {family!r}; choose an image estimator with "
-            f"--image-estimator ({', '.join(IMAGE_ESTIMATORS)})",
+            f"--image-estimator ({', '.join(image_estimators.IMAGE_ESTIMATORS)})",
             file=sys.stderr,
         )
         return 2

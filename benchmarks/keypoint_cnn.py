@@ -81,11 +81,6 @@ def _render_and_estimate(scene, q, keys, kp, rgbd, progress=True, batch=16):
     T_d, v_d = np.tile(np.eye(4), (n, 1, 1)), np.zeros(n, bool)
     uv, conf, reasons = np.zeros((n, 9, 2)), np.zeros((n, 9)), [""] * n
     reasons_d = [""] * n
-    K = np.asarray(scene.K, np.float64)
-    P = np.asarray(scene.points_E, np.float64)
-    N = np.asarray(scene.normals_E, np.float64)
-    from squeeze_jax.perception import rgbd as rgbd_lib
-
     with Renderer(scene, marker=False) as r:
         bar = tqdm(total=n, desc="render + estimate", unit="frame", disable=not progress)
         for i0 in range(0, n, batch):
@@ -95,16 +90,8 @@ def _render_and_estimate(scene, q, keys, kp, rgbd, progress=True, batch=16):
             for i, f, d in zip(idx, frames, dets):
                 uv[i], conf[i], reasons[i] = d.uv, d.confidence, d.reason
                 T_rgb[i], v_rgb[i] = d.T_C_E, d.valid
-                if d.valid:
-                    ref = rgbd_lib.refine(f.depth, K, d.T_C_E, P, normals_E=N, **rgbd.refine_kwargs)
-                    if ref.valid:
-                        T_d[i], v_d[i] = ref.T_C_E, True
-                    elif rgbd.fallback:
-                        T_d[i], v_d[i] = d.T_C_E, True
-                    else:
-                        reasons_d[i] = ref.reason
-                else:
-                    reasons_d[i] = "RGB estimate invalid"
+                r_d = rgbd.refine_detection(f, scene, d)
+                T_d[i], v_d[i], reasons_d[i] = r_d.T_C_E, r_d.valid, r_d.reason
                 bar.update(1)
         bar.close()
     return T_rgb, v_rgb, T_d, v_d, uv, conf, (reasons, reasons_d)

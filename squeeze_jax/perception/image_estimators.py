@@ -94,18 +94,20 @@ class RGBDKeypointEstimator:
             self.keypoints = KeypointEstimator()
 
     def detect(self, frame, scene: Scene) -> ImageDetection:
-        from squeeze_jax.perception import rgbd
-
-        depth = getattr(frame, "depth", None)
-        if depth is None:
+        if getattr(frame, "depth", None) is None:
             raise ValueError(
                 "frame: keypoint_cnn_rgbd needs a depth image (render with depth=True)"
             )
-        d = self.keypoints.detect(frame, scene)
+        return self.refine_detection(frame, scene, self.keypoints.detect(frame, scene))
+
+    def refine_detection(self, frame, scene: Scene, d) -> ImageDetection:
+        """The refinement of the keypoint network's detection ``d`` of ``frame``."""
+        from squeeze_jax.perception import rgbd
+
         if not d.valid:
             return ImageDetection(np.eye(4), False, d.uv, d.reason)
         r = rgbd.refine(
-            depth,
+            frame.depth,
             np.asarray(scene.K, np.float64),
             d.T_C_E,
             np.asarray(scene.points_E, np.float64),
@@ -117,23 +119,6 @@ class RGBDKeypointEstimator:
         if self.fallback:
             return ImageDetection(d.T_C_E, True, d.uv, "")
         return ImageDetection(np.eye(4), False, d.uv, f"depth refinement: {r.reason}")
-
-    def __call__(self, frame, scene: Scene):
-        d = self.detect(frame, scene)
-        return d.T_C_E, d.valid
-
-
-@dataclasses.dataclass(eq=False)
-class _KeypointAdapter:
-    """``keypoint_cnn``: ``KeypointEstimator`` with the common ``ImageDetection`` output."""
-
-    inner: Any
-    name: str = "keypoint_cnn"
-    needs_depth: bool = False
-
-    def detect(self, frame, scene: Scene) -> ImageDetection:
-        d = self.inner.detect(frame, scene)
-        return ImageDetection(d.T_C_E, d.valid, d.uv, d.reason)
 
     def __call__(self, frame, scene: Scene):
         d = self.detect(frame, scene)
@@ -158,9 +143,7 @@ def image_estimator(name: str, **kwargs):
         if name == "keypoint_cnn" and rgbd_kw:
             raise ValueError(f"keypoint_cnn: unknown arguments {sorted(rgbd_kw)}")
         kp = KeypointEstimator(**kwargs)
-        if name == "keypoint_cnn":
-            return _KeypointAdapter(kp)
-        return RGBDKeypointEstimator(kp, **rgbd_kw)
+        return kp if name == "keypoint_cnn" else RGBDKeypointEstimator(kp, **rgbd_kw)
     raise ValueError(f"name: one of {IMAGE_ESTIMATORS}, got {name!r}")
 
 

@@ -191,6 +191,7 @@ def make_evaluate(cfg: KeypointTrainConfig, batch: int = 100):
     def evaluate(params, data) -> dict:
         n = len(data["uv"])
         outs = []
+        # Whole batches only (one compiled shape); a split smaller than a batch is one batch.
         for i in range(0, n - n % batch or n, batch):
             outs.append(part(params, {k: a[i : i + batch] for k, a in data.items()}))
         l_c = float(np.mean([o[0] for o in outs]))

@@ -184,6 +184,12 @@ def predict(w: KeypointWeights, rgb):
     return jax.vmap(lambda im: _predict_one(w, im))(rgb)
 
 
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _forward(coarse, fine, coarse_width, fine_width, rgb):
+    """``predict``, compiled once per architecture and shared by every estimator."""
+    return predict(KeypointWeights(coarse, fine, coarse_width, fine_width), rgb)
+
+
 def _check_frame_rgb(frame) -> np.ndarray:
     rgb = getattr(frame, "rgb", frame)
     rgb = np.asarray(rgb)
@@ -215,8 +221,7 @@ def _pnp_fn(iters: int, max_rms_px: float):
 
     def f(K, P, uv, w):
         T, ok = solvers._pnp(K, P, uv, w, max_rms_px, iters=iters, fast=False)
-        proj = (K @ (T[:3, :3] @ P.T + T[:3, 3:])).T
-        e = jnp.linalg.norm(proj[:, :2] / proj[:, 2:] - uv, axis=-1)
+        e = jnp.linalg.norm(solvers._reproject(K, T[:3, :3], T[:3, 3], P)[0] - uv, axis=-1)
         rms = jnp.sqrt(jnp.sum(w * e**2) / jnp.maximum(jnp.sum(w), 1.0))
         return T, ok, rms
 
@@ -246,17 +251,14 @@ class KeypointEstimator:
     def __post_init__(self):
         if not isinstance(self.weights, KeypointWeights):
             self.weights = load_weights(self.weights)
-        w = self.weights
-        self._fwd = jax.jit(
-            lambda c, f, rgb: predict(KeypointWeights(c, f, w.coarse_width, w.fine_width), rgb)
-        )
 
     def forward(self, rgb):
         """The jitted batched forward pass on (B, 480, 640, 3) uint8 frames (numpy out)."""
         rgb = np.asarray(rgb)
         if rgb.ndim != 4 or rgb.shape[1:] != FRAME_SHAPE or rgb.dtype != np.uint8:
             raise ValueError(f"rgb: uint8 (B, 480, 640, 3), got {rgb.dtype} {rgb.shape}")
-        out = self._fwd(self.weights.coarse, self.weights.fine, jnp.asarray(rgb))
+        w = self.weights
+        out = _forward(w.coarse, w.fine, w.coarse_width, w.fine_width, jnp.asarray(rgb))
         return tuple(np.asarray(x) for x in out)
 
     def detect_batch(self, rgb, scene) -> list[KeypointDetection]:

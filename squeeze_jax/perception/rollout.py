@@ -55,7 +55,8 @@ def rollout(
 
     The initial poses are ``env.reset``'s for ``key`` (the same as the jitted rollout's
     with that key); the estimate there and after every move comes from ``estimator``
-    (``RenderedMarker``) instead of the surrogate. ``act(obs, key) -> action`` is vmapped
+    (``RenderedMarker`` or ``perception.RenderedEstimator``: ``estimate_one(key, q) ->
+    (frame, ImageDetection)``) instead of the surrogate. ``act(obs, key) -> action`` is vmapped
     and jitted; moves use ``env.move`` (IK and validity, jitted). Returns an
     ``evaluation.Rollout`` whose states hold the rendered estimates (and ``add_0`` / ``add_n``
     the reward's ADD of them, ``env.reward_add``), so the report code
