@@ -117,11 +117,12 @@ def _parser():
     )
     ap.add_argument(
         "--image-estimator",
-        choices=IMAGE_ESTIMATORS,
         default=None,
-        metavar="NAME",
-        help="with --render: " + ", ".join(IMAGE_ESTIMATORS) + " (default: marker for marker "
-        "models, keypoint_cnn for keypoint models, keypoint_cnn_rgbd for depth models)",
+        metavar="NAME|module:function",
+        help="with --render: " + ", ".join(IMAGE_ESTIMATORS) + ", or module:function with "
+        "estimate(frame, scene) -> (T_C_E_hat, valid) (default: marker for marker "
+        "models, keypoint_cnn for keypoint models, keypoint_cnn_rgbd for depth models, "
+        "the distilled estimator for distilled models)",
     )
     ap.add_argument(
         "--keypoint-weights",
@@ -257,7 +258,8 @@ def main(argv=None) -> int:
         dict(env_cfg.estimator_params),
     )
     rep = R.build_report(env, rollouts, meta, multi_pose_k=args.multi_pose)
-    if env_cfg.estimator == "marker" and "agent" in methods and args.table4_calibrations:
+    family = sj.estimators.family_of(env_cfg.estimator, env_cfg.estimator_params)
+    if family == "marker" and "agent" in methods and args.table4_calibrations:
         t = time.time()
         n4 = args.viewpoints * args.table4_calibrations
         k4 = jax.random.PRNGKey(eval_key + 500_000)  # its own held-out poses
@@ -301,11 +303,19 @@ def _rendered(args, argv, policy, env, out) -> int:
 
     from squeeze_jax import evaluation as E
     from squeeze_jax import report as R
+    from squeeze_jax.estimators import family_of
     from squeeze_jax.perception import aruco, image_estimators, render, rollout
     from squeeze_jax.training import atomic_write_text
 
-    family = env.config.estimator
-    name = args.image_estimator or DEFAULT_IMAGE_ESTIMATOR.get(family)
+    family = family_of(env.config.estimator, env.config.estimator_params)
+    default = DEFAULT_IMAGE_ESTIMATOR.get(family)
+    if env.config.estimator == "distilled":  # the estimator it was distilled from
+        from squeeze_jax.distill.model import load
+
+        default = load(dict(env.config.estimator_params)["path"]).config.get("spec")
+    if env.config.estimator == "rendered":  # the estimator it was trained with
+        default = dict(env.config.estimator_params)["image_estimator"]
+    name = args.image_estimator or default
     if name is None:
         print(
             f"eval.py: error: {args.model} uses {family!r}; choose an image estimator with "
@@ -327,12 +337,17 @@ def _rendered(args, argv, policy, env, out) -> int:
     else:
         kw = {} if args.keypoint_weights is None else {"weights": args.keypoint_weights}
         try:
-            img_est = image_estimators.image_estimator(name, **kw)
+            if name in image_estimators.IMAGE_ESTIMATORS:
+                img_est = image_estimators.image_estimator(name, **kw)
+            else:
+                from squeeze_jax.distill.collect import resolve
+
+                img_est = resolve(name)
         except (FileNotFoundError, ValueError) as e:
             print(f"eval.py: error: {e}", file=sys.stderr)
             return 2
         est = image_estimators.RenderedEstimator(env.scene, img_est, strict=True)
-        rdir = out / f"rendered_{name}"
+        rdir = out / f"rendered_{name.replace(':', '_').replace('.', '_')}"
     rdir.mkdir(parents=True, exist_ok=True)
 
     def agent(o, k):
@@ -374,7 +389,7 @@ def _rendered(args, argv, policy, env, out) -> int:
     r = rollouts["agent"]
     meta.update(
         image_estimator=name,
-        pipeline=_PIPELINES[name],
+        pipeline=_PIPELINES.get(name, f"MuJoCo offscreen renderer + {name}"),
         valid_initial=float(r.initial.est_valid.mean()),
         valid_final=float(r.final.est_valid.mean()),
     )
@@ -394,8 +409,8 @@ def _rendered(args, argv, policy, env, out) -> int:
         "## Rendered pipeline",
         "",
         f"Every estimate comes from a rendered 640x480 image ({backend} backend, "
-        f"colour noise σ {est.color_sigma}): {_PIPELINE_TEXT[name]} The agent was trained "
-        f"on the jitted {family!r} surrogate only. Valid estimates: "
+        f"colour noise σ {est.color_sigma}): {_PIPELINE_TEXT.get(name, name + '.')} "
+        f"The agent was trained with the {_trained_on(env.config)} only. Valid estimates: "
         f"{100 * meta['valid_initial']:.1f} % at the initial poses, "
         f"{100 * meta['valid_final']:.1f} % at the agent's final poses.",
     ]
@@ -405,6 +420,15 @@ def _rendered(args, argv, policy, env, out) -> int:
     print(_summary_lines(rep))
     print(f"wrote {rdir}/report.md and report.json in {meta['seconds']:.0f} s")
     return 0
+
+
+def _trained_on(cfg) -> str:
+    p = dict(cfg.estimator_params)
+    if cfg.estimator == "distilled":
+        return f"surrogate distilled from the real estimator ({p['path']})"
+    if cfg.estimator == "rendered":
+        return f"real estimator {p['image_estimator']!r} on rendered images in the loop"
+    return f"jitted {cfg.estimator!r} surrogate"
 
 
 def _meta(args, argv, eval_key, estimator, estimator_seed, estimator_params) -> dict:

@@ -1,8 +1,20 @@
 """Train a SAC-Discrete pose-tuning agent (paper IV-B) on the jitted simulator.
 
-    python train.py                                  # depth estimator, 20k env steps, CPU
-    python train.py --estimator keypoint --steps 40000 --out models/keypoint
+    python train.py                                  # the shipped depth recipe (~3 min, CPU)
+    python train.py --preset paper                   # the paper's 20k-step setting
+    python train.py --estimator keypoint --out models/keypoint
+    python train.py --estimator distilled --estimator-path models/distilled/marker
+    python train.py --estimator rendered --image-estimator marker --steps 4000
     python train.py --out models/depth --resume      # continue an interrupted run
+
+Presets (explicit flags win): ``shipped`` (default), the recipe of the agents in models/:
+100k environment steps, 2 updates per vectorised step, and the ``base`` reward points for
+every family but depth (models/README.md says how it was chosen); ``paper``: 20k steps,
+1 update per step, the gripper's points (paper IV-B).
+
+``--estimator distilled`` trains on a surrogate that ``distill.py`` fitted to an image
+estimator; ``--estimator rendered`` renders every estimate in the loop with the real image
+estimator (slow: for short comparison runs).
 
 Writes models/<run>/: config.json, checkpoint.msgpack (after every chunk, atomically),
 log.jsonl, reward_curve.png and policy.msgpack. A thin CLI over squeeze_jax.training.
@@ -28,6 +40,18 @@ def _param(s: str):
         raise argparse.ArgumentTypeError(f"{k}: {v!r} is not a number") from e
 
 
+PRESETS = {
+    # The recipe of the agents in models/ (models/README.md: chosen on validation episodes).
+    "shipped": {
+        "steps": 100_000,
+        "updates_per_step": 2,
+        "reward_points": lambda family: "end_effector" if family == "depth" else "base",
+    },
+    # The paper's setting (IV-B): 20k environment steps, one update per vectorised step.
+    "paper": {"steps": 20_000, "updates_per_step": 1, "reward_points": "end_effector"},
+}
+
+
 def parser() -> argparse.ArgumentParser:
     from squeeze_jax import estimators
 
@@ -38,8 +62,21 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--estimator",
         default="depth",
-        choices=sorted(estimators.FAMILIES),
-        help="estimator family (default: depth, the DenseFusion-like surrogate)",
+        choices=sorted(estimators.NAMES),
+        help="estimator family (default: depth, the DenseFusion-like surrogate), "
+        "distilled (with --estimator-path) or rendered (with --image-estimator)",
+    )
+    g.add_argument(
+        "--estimator-path",
+        type=Path,
+        default=None,
+        help="with --estimator distilled: the folder distill.py wrote",
+    )
+    g.add_argument(
+        "--image-estimator",
+        default=None,
+        metavar="NAME|module:function",
+        help="with --estimator rendered: the image estimator run on every rendered frame",
     )
     g.add_argument(
         "--estimator-seed",
@@ -84,14 +121,23 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--reward-points",
         choices=["end_effector", "workspace", "base"],
-        default="end_effector",
+        default=None,
         help="points of the reward's ADD: the gripper's (paper), a grid over the robot's "
         "workspace or the base origin, carried by the estimated calibration "
-        "(see EnvConfig.reward_points)",
+        "(see EnvConfig.reward_points; default: the preset's)",
     )
     g = ap.add_argument_group("SAC-Discrete")
     g.add_argument(
-        "--steps", type=int, default=20_000, help="environment steps, summed over envs (paper: 20k)"
+        "--preset",
+        choices=sorted(PRESETS),
+        default="shipped",
+        help="shipped (default): the models/ agents' recipe; paper: the paper's 20k steps",
+    )
+    g.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="environment steps, summed over envs (shipped: 100k; paper: 20k)",
     )
     g.add_argument("--num-envs", type=int, default=8, help="parallel arms (default 8)")
     g.add_argument(
@@ -110,7 +156,10 @@ def parser() -> argparse.ArgumentParser:
         "--learning-starts", type=int, default=1000, help="random-action steps before updates start"
     )
     g.add_argument(
-        "--updates-per-step", type=int, default=1, help="gradient updates per vectorised env step"
+        "--updates-per-step",
+        type=int,
+        default=None,
+        help="gradient updates per vectorised env step (shipped: 2; paper: 1)",
     )
     g.add_argument(
         "--target-entropy",
@@ -137,6 +186,35 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def family_of_args(args) -> str:
+    """The family whose recipe applies: the estimator's, the distilled one's, or the
+    rendered image estimator's."""
+    from squeeze_jax import estimators
+
+    return estimators.family_of(args.estimator, estimator_params(args))
+
+
+def apply_preset(args) -> None:
+    """Fill the flags left unset from ``args.preset`` (explicit flags win)."""
+    p = PRESETS[args.preset]
+    if args.steps is None:
+        args.steps = p["steps"]
+    if args.updates_per_step is None:
+        args.updates_per_step = p["updates_per_step"]
+    if args.reward_points is None:
+        rp = p["reward_points"]
+        args.reward_points = rp if isinstance(rp, str) else rp(family_of_args(args))
+
+
+def estimator_params(args) -> tuple:
+    params = dict(args.estimator_param)
+    if args.estimator == "distilled":
+        params["path"] = str(args.estimator_path)
+    if args.estimator == "rendered":
+        params["image_estimator"] = str(args.image_estimator)
+    return tuple(sorted(params.items()))
+
+
 def config_from_args(args):
     from squeeze_jax import sac
     from squeeze_jax.env import EnvConfig
@@ -145,7 +223,7 @@ def config_from_args(args):
     env = EnvConfig(
         estimator=args.estimator,
         estimator_seed=args.estimator_seed,
-        estimator_params=tuple(sorted(dict(args.estimator_param).items())),
+        estimator_params=estimator_params(args),
         step_t=args.step_t,
         step_r=None if args.step_r_deg is None else float(np.deg2rad(args.step_r_deg)),
         rotation_mode=args.rotation_mode,
@@ -176,14 +254,23 @@ def config_from_args(args):
 def main(argv=None) -> int:
     ap = parser()
     args = ap.parse_args(argv)
+    if args.estimator == "distilled" and args.estimator_path is None:
+        ap.error("--estimator distilled needs --estimator-path (a folder from distill.py)")
+    if args.estimator != "distilled" and args.estimator_path is not None:
+        ap.error("--estimator-path goes with --estimator distilled")
+    if args.estimator == "rendered" and not args.image_estimator:
+        ap.error("--estimator rendered needs --image-estimator NAME|module:function")
+    if args.estimator != "rendered" and args.image_estimator:
+        ap.error("--image-estimator goes with --estimator rendered")
     out = args.out or Path("models") / f"{args.estimator}-seed{args.seed}"
     try:
+        apply_preset(args)
         cfg = config_from_args(args)
         if not args.resume:
             cfg.validate()
             from squeeze_jax import estimators
 
-            estimators.make(args.estimator, args.estimator_seed, **dict(args.estimator_param))
+            estimators.make(args.estimator, args.estimator_seed, **dict(estimator_params(args)))
     except ValueError as e:
         ap.error(str(e))
     from squeeze_jax.training import run

@@ -82,10 +82,11 @@ WORKSPACE_POINTS_R = np.stack(
 class EnvConfig:
     """Environment configuration. Lengths in metres, angles in radians.
 
-    estimator: a family name ("keypoint", "depth", "zero_shot", "marker"), an
+    estimator: a family name ("keypoint", "depth", "zero_shot", "marker"), "distilled"
+      (a surrogate of an image estimator; ``estimator_params=(("path", DIR),)``), an
       ``estimators.Estimator``, or any function ``estimate(key, scene, q) -> (T, valid)``
       for one configuration q (6,) (plug in your own estimator).
-    estimator_seed / estimator_params: passed to ``estimators.make`` for a family name.
+    estimator_seed / estimator_params: passed to ``estimators.make`` for a name.
     step_t / step_r: action step sizes; None takes the estimator family's (paper IV-F2).
     rotation_mode: "euler" adds ±step_r to the commanded rpy (the authors' code);
       "base" rotates about the base frame's axes at the tool position (the paper's text).
@@ -146,10 +147,10 @@ class EnvConfig:
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be a positive number, got {v}")
-        if isinstance(self.estimator, str) and self.estimator not in estimators_lib.FAMILIES:
+        if isinstance(self.estimator, str) and self.estimator not in estimators_lib.NAMES:
             raise ValueError(
                 f"estimator: unknown estimator {self.estimator!r}; choose from "
-                f"{sorted(estimators_lib.FAMILIES)} or pass a function"
+                f"{sorted(estimators_lib.NAMES)} or pass a function"
             )
         if not isinstance(self.estimator, str) and not callable(self.estimator):
             raise ValueError("estimator: a family name or a callable estimate(key, scene, q)")

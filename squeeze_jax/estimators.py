@@ -45,6 +45,8 @@ __all__ = [
     "MarkerParams",
     "PAPER_LEVEL_MARKER",
     "FAMILIES",
+    "NAMES",
+    "family_of",
     "make",
     "marker_corners",
 ]
@@ -422,6 +424,9 @@ def _make_marker(seed: int, p: MarkerParams):
     return measure, solve
 
 
+# Every name ``make`` takes: the four jitted families and the distilled surrogates.
+NAMES = (*FAMILIES, "distilled", "rendered")
+
 _BUILDERS = {
     "keypoint": _make_keypoint,
     "depth": _make_depth,
@@ -430,17 +435,63 @@ _BUILDERS = {
 }
 
 
+def _make_distilled(seed: int, params: dict) -> Estimator:
+    from squeeze_jax.distill.surrogate import make_estimator
+
+    params = dict(params)
+    path = params.pop("path", None)
+    if path is None:
+        raise ValueError("path: make('distilled', path=DIR) needs a folder written by distill.py")
+    steps = {k: params.pop(k) for k in ("step_t", "step_r") if k in params}
+    if params:
+        raise ValueError(f"params: distilled takes path, step_t and step_r, not {sorted(params)}")
+    est = make_estimator(path, seed)
+    for k, v in steps.items():
+        if not (np.isfinite(float(v)) and float(v) > 0):
+            raise ValueError(f"params: {k} must be > 0, got {v}")
+    return dataclasses.replace(est, **{k: float(v) for k, v in steps.items()})
+
+
+def family_of(name, params=()) -> str | None:
+    """The family whose physics and step sizes ``name`` follows: itself for the four
+    families, the distilled estimator's (``config.json``'s ``family``) for "distilled"."""
+    if name == "distilled":
+        from squeeze_jax.distill.model import load
+
+        return str(load(dict(params)["path"]).config.get("family", "depth"))
+    if name == "rendered":
+        from squeeze_jax.distill.pipeline import FAMILY_OF
+
+        return FAMILY_OF.get(dict(params).get("image_estimator"), "depth")
+    return name if isinstance(name, str) and name in FAMILIES else None
+
+
 def make(name: str, seed: int = 0, **params) -> Estimator:
-    """Build an estimator of family ``name`` ("keypoint", "depth", "zero_shot", "marker").
+    """Build an estimator of family ``name`` ("keypoint", "depth", "zero_shot", "marker"),
+    or a distilled surrogate of an image estimator: ``make("distilled", path=DIR)`` with
+    ``DIR`` written by ``distill.py`` (``squeeze_jax.distill``).
 
     ``seed`` selects the network instance (its bias fields); ``params`` override the
     family's physics parameters (see ``KeypointParams`` etc.) and ``step_t`` / ``step_r``
     the action step sizes.
     """
-    if name not in FAMILIES:
-        raise ValueError(f"name: unknown estimator {name!r}; choose from {sorted(FAMILIES)}")
+    if name not in NAMES:
+        raise ValueError(f"name: unknown estimator {name!r}; choose from {sorted(NAMES)}")
     if not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
+    if name == "distilled":
+        return _make_distilled(int(seed), params)
+    if name == "rendered":
+        from squeeze_jax.perception.callback import make_estimator
+
+        params = dict(params)
+        spec = params.pop("image_estimator", None)
+        if spec is None or params:
+            raise ValueError("params: make('rendered', image_estimator=NAME|'module:function')")
+        try:
+            return make_estimator(spec, int(seed))
+        except Exception as e:  # noqa: BLE001 - a bad spec is a bad argument
+            raise ValueError(f"image_estimator: {e}") from e
     cls, step_t, step_r = FAMILIES[name]
     step_t = float(params.pop("step_t", step_t))
     step_r = float(params.pop("step_r", step_r))

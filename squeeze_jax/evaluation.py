@@ -19,6 +19,7 @@ from squeeze_jax import se3
 from squeeze_jax.calibration import _calibrate
 from squeeze_jax.camera import _project
 from squeeze_jax.env import STOP, Env
+from squeeze_jax.estimators import family_of
 from squeeze_jax.metrics import _add, _pose_error
 
 __all__ = [
@@ -188,7 +189,7 @@ def make_model_based(env: Env, min_gain: float = 0.0) -> Callable:
     """
     sc = env.scene
     keypoints_E = sc.keypoints_E
-    if env.config.estimator == "marker":
+    if family_of(env.config.estimator, env.config.estimator_params) == "marker":
         from squeeze_jax.estimators import _T_M_ARUCO, MarkerParams, marker_corners
 
         side = float(dict(env.config.estimator_params).get("side_m", MarkerParams().side_m))

@@ -37,6 +37,7 @@ from squeeze_jax.scene import Scene
 
 __all__ = [
     "IMAGE_ESTIMATORS",
+    "CallableEstimator",
     "ImageDetection",
     "MarkerImageEstimator",
     "RGBDKeypointEstimator",
@@ -148,6 +149,33 @@ def image_estimator(name: str, **kwargs):
 
 
 @dataclasses.dataclass(eq=False)
+class CallableEstimator:
+    """A plain ``estimate(frame, scene) -> (T_C_E_hat, valid)`` given ``detect``: an
+    estimate that raises, is not finite, is not a rigid transform or has the wrong shape is
+    an invalid detection whose ``reason`` says why (``distill.collect.run_estimator``)."""
+
+    fn: Any
+    name: str = ""
+    needs_depth: bool = True
+    needs_marker: bool = False
+
+    def __post_init__(self):
+        self.name = self.name or getattr(self.fn, "__name__", "image_estimator")
+        self.needs_depth = bool(getattr(self.fn, "needs_depth", self.needs_depth))
+        self.needs_marker = bool(getattr(self.fn, "needs_marker", self.needs_marker))
+
+    def detect(self, frame, scene: Scene) -> ImageDetection:
+        from squeeze_jax.distill.collect import run_estimator
+
+        T, valid, status, msg = run_estimator(self.fn, frame, scene)
+        return ImageDetection(T, valid, np.zeros((0, 2)), msg or ("" if valid else "invalid"))
+
+    def __call__(self, frame, scene: Scene):
+        d = self.detect(frame, scene)
+        return d.T_C_E, d.valid
+
+
+@dataclasses.dataclass(eq=False)
 class RenderedEstimator(RendersAtQ):
     """Render at ``q``, then estimate: ``est(key, scene, q) -> (T_C_E_hat, valid)``.
 
@@ -170,9 +198,12 @@ class RenderedEstimator(RendersAtQ):
     def __post_init__(self):
         if isinstance(self.estimator, str):
             self.estimator = image_estimator(self.estimator)
+        if not hasattr(self.estimator, "detect"):
+            self.estimator = CallableEstimator(self.estimator)
         self.name = f"{getattr(self.estimator, 'name', 'image')}_rendered"
         self.K = np.asarray(self.scene.K, np.float64)
-        self.renderer_kwargs = {"marker": self.estimator.name == "marker", **self.renderer_kwargs}
+        marker = bool(getattr(self.estimator, "needs_marker", self.estimator.name == "marker"))
+        self.renderer_kwargs = {"marker": marker, **self.renderer_kwargs}
 
     def estimate_one(self, key, q):
         """Render ``q`` (6,) and estimate: ``(frame, ImageDetection)``."""

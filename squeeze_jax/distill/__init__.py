@@ -1,0 +1,1 @@
+"""Distillation of image estimators into jitted surrogates (see ``docs/distill.md``)."""

@@ -1,0 +1,170 @@
+"""The whole distillation (``distill.py``): plan, render and estimate, fit, validate.
+
+Each estimator gets a folder; estimators that read the same frames are collected together
+(one render per sample). Every stage writes its files atomically and the sample shards
+resume, so rerunning the command after an interruption redoes only what is missing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from squeeze_jax.distill import collect as C
+from squeeze_jax.distill import plan
+
+__all__ = ["Job", "plan_jobs", "run", "FAMILY_OF", "collect_all"]
+
+# The jitted family whose action steps and agent recipe a registered estimator takes.
+FAMILY_OF = {"marker": "marker", "keypoint_cnn": "keypoint", "keypoint_cnn_rgbd": "depth"}
+
+
+@dataclasses.dataclass
+class Job:
+    spec: str
+    name: str
+    folder: Path
+    family: str
+    marker: bool
+    depth: bool
+
+    @property
+    def steps(self) -> tuple[float, float]:
+        from squeeze_jax import estimators
+
+        _, st, sr = estimators.FAMILIES[self.family]
+        return float(st), float(sr)
+
+
+def plan_jobs(specs, out, family=None) -> list[Job]:
+    from squeeze_jax import estimators
+
+    specs = list(specs)
+    if len(set(specs)) != len(specs):
+        raise C.CollectError(f"image estimator: listed twice in {specs}")
+    jobs = []
+    for s in specs:
+        est = C.resolve(s)
+        fam = family or FAMILY_OF.get(s, "depth")
+        if fam not in estimators.FAMILIES:
+            raise C.CollectError(f"family: one of {sorted(estimators.FAMILIES)}, got {fam!r}")
+        name = C.spec_name(s)
+        folder = Path(out) if len(specs) == 1 else Path(out) / name
+        jobs.append(Job(s, name, folder, fam, *C.render_settings(est)))
+    return jobs
+
+
+def _groups(jobs):
+    g: dict = {}
+    for j in jobs:
+        g.setdefault((j.marker, j.depth), []).append(j)
+    return list(g.values())
+
+
+def collect_all(
+    jobs, *, seed, poses, repeat, draws, heldout, move_starts, workers, progress, renderer=None
+):
+    """Render and estimate the three sample sets for every job; returns per job name
+    {"train": samples, "heldout": samples, "moves": samples} and the plans."""
+    sets = {
+        "train": plan.train_set(seed, poses, repeat, draws),
+        "heldout": plan.heldout_set(seed, heldout),
+    }
+    out: dict = {j.name: {} for j in jobs}
+    for group in _groups(jobs):
+        steps = sorted({j.steps for j in group})
+        sets_g = dict(sets, moves=plan.move_set(seed, move_starts, steps))
+        for split, s in sets_g.items():
+            res = C.collect(
+                [j.spec for j in group],
+                s.q,
+                s.seeds,
+                [j.folder for j in group],
+                split,
+                workers=workers,
+                progress=progress,
+                renderer=renderer,
+            )
+            for j, r in zip(group, res):
+                r.update(pose_index=s.pose_index, draw=s.draw)
+                out[j.name][split] = r
+                out[j.name][f"{split}_plan"] = s
+    return out
+
+
+def run(
+    jobs,
+    *,
+    seed=0,
+    poses=20_000,
+    repeat=500,
+    draws=3,
+    heldout=1000,
+    move_starts=150,
+    workers=1,
+    fit_steps=None,
+    fit_kwargs=None,
+    collect_only=False,
+    progress=True,
+    command="",
+    renderer=None,
+):
+    """Collect, fit and validate every job; returns the collected data per job name.
+
+    ``renderer`` replaces MuJoCo's renderer (see ``collect.collect``); ``fit_kwargs`` go
+    to ``model.fit`` (e.g. a smaller ``hidden``)."""
+    data = collect_all(
+        jobs,
+        seed=seed,
+        poses=poses,
+        repeat=repeat,
+        draws=draws,
+        heldout=heldout,
+        move_starts=move_starts,
+        workers=workers,
+        progress=progress,
+        renderer=renderer,
+    )
+    for j in jobs:
+        d = data[j.name]
+        for split in ("train", "heldout", "moves"):
+            st = np.bincount(d[split]["status"], minlength=len(C.STATUS))
+            print(
+                f"{j.name} {split}: {len(d[split]['valid'])} samples, valid "
+                f"{100 * d[split]['valid'].mean():.1f} %, "
+                + ", ".join(f"{C.STATUS[k]} {v}" for k, v in enumerate(st) if v and k),
+                flush=True,
+            )
+    if collect_only:
+        return data
+    from squeeze_jax.distill import model, validate
+
+    for j in jobs:
+        d = data[j.name]
+        settings = {
+            "spec": j.spec if isinstance(j.spec, str) else j.name,
+            "name": j.name,
+            "family": j.family,
+            "step_t": j.steps[0],
+            "step_r": j.steps[1],
+            "render": {"marker": j.marker, "depth": j.depth},
+            "seed": seed,
+            "poses": poses,
+            "repeat": repeat,
+            "draws": draws,
+            "heldout": heldout,
+            "move_starts": move_starts,
+            "command": command,
+        }
+        fitted = model.fit_and_save(
+            j.folder,
+            d["train"],
+            settings,
+            steps=fit_steps,
+            progress=progress,
+            **(fit_kwargs or {}),
+        )
+        validate.validate_and_save(j.folder, fitted, d, j.steps)
+    return data
