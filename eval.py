@@ -25,6 +25,8 @@ Reports are written atomically. A thin CLI over squeeze_jax.report.
 
     python eval.py --model models/keypoint --render --image-estimator keypoint_cnn
     python eval.py --model models/depth --render --image-estimator keypoint_cnn_rgbd
+    python eval.py --model models/distilled/marker/agent --render   # the distilled estimator's
+    python eval.py --model runs/mine/agent --render --image-estimator mypkg.pose:estimate
 
 ``--render`` replaces the jitted surrogate by an image estimator of
 ``squeeze_jax.perception`` on frames from MuJoCo's offscreen renderer:
@@ -33,9 +35,13 @@ Reports are written atomically. A thin CLI over squeeze_jax.report.
   keypoint_cnn       the learned keypoint network + PnP (DOPE analogue); keypoint models
   keypoint_cnn_rgbd  keypoint_cnn refined by ICP on the depth image (DenseFusion analogue);
                      depth models
+  module:function    your own estimate(frame, scene) -> (T_C_E_hat, valid)
 
-It evaluates the initial pose, the agent and random actions on the same held-out episodes
-(Table I rows), and for marker models Table IV's calibrations. It writes
+A model trained on a distilled surrogate defaults to the estimator it was distilled from.
+It evaluates the initial pose, the agent, random actions, the model-based baseline and the
+hand-eye oracle (``--methods`` picks; the oracles render all 12 neighbours at every step)
+on the same held-out episodes (Table I rows), and for marker models Table IV's
+calibrations. It writes
 <out>/rendered/ (marker) or <out>/rendered_<NAME>/ (the others): report.md and
 report.json; ``--video N`` adds videos/episode_XXX.mp4 for the first N episodes.
 """
@@ -96,8 +102,11 @@ def _parser():
     )
     ap.add_argument(
         "--methods",
-        default="agent,agent_sampled,random,oracle,oracle_hand_eye,model_based",
-        help="comma-separated methods besides the initial pose",
+        default=None,
+        help="comma-separated methods besides the initial pose (default: agent,"
+        "agent_sampled,random,oracle,oracle_hand_eye,model_based; with --render: "
+        "agent,random,model_based,oracle_hand_eye, the oracles rendering all 12 "
+        "neighbours at every step)",
     )
     ap.add_argument("--multi-pose", type=int, default=10, help="poses per calibration in Table III")
     ap.add_argument(
@@ -168,6 +177,12 @@ def main(argv=None) -> int:
     params = _parse_params(ap, args.estimator_param)
     from squeeze_jax import report as R
 
+    if args.methods is None:
+        args.methods = (
+            "agent,random,model_based,oracle_hand_eye"
+            if args.render
+            else "agent,agent_sampled,random,oracle,oracle_hand_eye,model_based"
+        )
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in R.METHODS or m == "initial"]
     if bad:
@@ -361,10 +376,17 @@ def _rendered(args, argv, policy, env, out) -> int:
     )
     key = jax.random.PRNGKey(eval_key)
     rollouts = {}
-    methods = [("agent", agent)]
-    if "random" in [m.strip() for m in args.methods.split(",")]:
-        methods.append(("random", E.random_policy(env)))
-    for m, act in methods:
+    asked = [m.strip() for m in args.methods.split(",")]
+    # name: (act, sees_state, oracle target); the agent always, in this order.
+    table = {
+        "agent": (agent, False, None),
+        "random": (E.random_policy(env), False, None),
+        "model_based": (E.make_model_based(env), True, None),
+        "oracle_hand_eye": (None, False, "hand_eye"),
+        "oracle": (None, False, "add"),
+    }
+    methods = [(m, *table[m]) for m in table if m == "agent" or m in asked]
+    for m, act, sees_state, oracle in methods:
         t = time.time()
         r = rollout.rollout(
             env,
@@ -374,6 +396,8 @@ def _rendered(args, argv, policy, env, out) -> int:
             est,
             video_dir=rdir / "videos" if (args.video and m == "agent") else None,
             video_episodes=args.video,
+            sees_state=sees_state,
+            oracle=oracle,
         )
         rollouts.setdefault("initial", r.initial)
         rollouts[m] = r
@@ -388,6 +412,8 @@ def _rendered(args, argv, policy, env, out) -> int:
     )
     r = rollouts["agent"]
     meta.update(
+        family=family,
+        trained_on=env.config.estimator,
         image_estimator=name,
         pipeline=_PIPELINES.get(name, f"MuJoCo offscreen renderer + {name}"),
         valid_initial=float(r.initial.est_valid.mean()),

@@ -12,6 +12,7 @@ pure and works under ``jax.jit`` and ``jax.vmap``::
 
 from squeeze_jax import (
     camera,
+    distill,
     estimators,
     evaluation,
     handeye,
@@ -43,6 +44,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "camera",
+    "distill",
     "estimators",
     "evaluation",
     "handeye",

@@ -291,7 +291,7 @@ _METHOD_TEXT = {
 def to_markdown(rep: dict, title: str = "Evaluation report", figures: bool = True) -> str:
     """report.md from ``build_report``'s dict; ``figures`` links the three plots."""
     meta, methods = rep["meta"], rep["methods"]
-    fam = meta["estimator"]
+    fam = meta.get("family") or meta["estimator"]
     paper_name = PAPER_NAMES.get(fam)
     head = f"# {title}: {meta['model']} ({fam}" + (
         f", paper analogue {paper_name})" if paper_name else ")"

@@ -360,3 +360,37 @@ def test_registered_names():
     assert set(estimators.NAMES) == set(estimators.FAMILIES) | {"distilled", "rendered"}
     assert estimators.family_of("keypoint") == "keypoint"
     assert estimators.family_of("rendered", (("image_estimator", "keypoint_cnn"),)) == "keypoint"
+
+
+@pytest.mark.slow
+def test_distill_cli_with_a_module_function_estimator(tmp_path):
+    """``distill.py --image-estimator examples.plain_aruco:estimate`` end to end on a few
+    rendered poses: the folder it writes is a surrogate that ``make`` loads."""
+    import distill
+    from squeeze_jax.perception import render
+
+    try:
+        render.gl_backend()
+    except render.RenderError as e:
+        pytest.skip(str(e))
+    out = tmp_path / "plain"
+    rc = distill.main(
+        [
+            "--image-estimator", "examples.plain_aruco:estimate", "--family", "marker",
+            "--out", str(out), "--poses", "40", "--repeat", "5", "--heldout", "12",
+            "--move-starts", "2", "--fit-steps", "60", "--no-progress",
+        ]
+    )  # fmt: skip
+    assert rc == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["spec"] == "examples.plain_aruco:estimate"
+    assert cfg["render"] == {"marker": True, "depth": False}
+    assert cfg["fit"]["samples"] == 50  # 40 poses, 5 of them drawn 3 times
+    (res,) = [C.load_samples(out, "heldout")]
+    assert len(res["valid"]) == 24 and res["valid"].mean() > 0.8  # the plate is seen
+    est = estimators.make("distilled", path=str(out))
+    assert est.step_r == pytest.approx(np.deg2rad(2.0))
+    # A bad spec is a usage error, exit code 2, before anything is rendered.
+    with pytest.raises(SystemExit) as e:
+        distill.main(["--image-estimator", "examples.nope:estimate", "--out", str(tmp_path / "n")])
+    assert e.value.code == 2

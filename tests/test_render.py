@@ -235,7 +235,9 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
     )
     assert rc == 0
     rep = json.loads((out / "rendered" / "report.json").read_text())
-    assert set(rep["methods"]) == {"initial", "agent", "random"}
+    assert set(rep["methods"]) == {
+        "initial", "agent", "random", "model_based", "oracle_hand_eye"
+    }  # fmt: skip
     assert rep["meta"]["valid_initial"] == 1.0
     md = (out / "rendered" / "report.md").read_text()
     assert "rendered images" in md and "IPPE_SQUARE" in md
@@ -254,6 +256,14 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
     np.testing.assert_allclose(np.asarray(r.initial.q), np.asarray(s0.q))
     assert np.all(np.asarray(r.length) == 1) and np.all(np.asarray(r.stopped))
     np.testing.assert_array_equal(np.asarray(r.final.q), np.asarray(r.initial.q))
+    # The rendered hand-eye oracle keeps the images it scored, so it never ends worse.
+    r = render.rollout(env, None, key, 2, est, progress=False, oracle="hand_eye")
+    np.testing.assert_allclose(np.asarray(r.initial.q), np.asarray(s0.q))
+    et0, _ = sj.evaluation.hand_eye_errors(env, r.initial)
+    et1, _ = sj.evaluation.hand_eye_errors(env, r.final)
+    assert np.all(np.asarray(et1) <= np.asarray(et0) + 1e-7)
+    with pytest.raises(ValueError, match="oracle"):
+        render.rollout(env, None, key, 2, est, progress=False, oracle="nope")
     est.close()
     # A model with no default image estimator (zero_shot) is refused with a clear message.
     rc = cli.main(

@@ -1,1 +1,28 @@
-"""Distillation of image estimators into jitted surrogates (see ``docs/distill.md``)."""
+"""Distillation of image estimators into jitted surrogates (``distill.py``, docs/distill.md).
+
+In the order the data flows:
+
+* ``plan``: which poses are rendered (fit, held-out and move sets), from a seed.
+* ``collect``: render each pose and run the image estimator on the frame (host code,
+  resumable shards; an estimator that raises or returns garbage gives invalid samples).
+* ``model``: the flax mixture-density model of the estimator's pose error, its fit, and
+  surrogate folders on disk (``load``).
+* ``surrogate``: the jitted ``estimate(key, scene, q)`` of a fitted model
+  (``estimators.make("distilled", path=DIR)``).
+* ``validate``: the surrogate against the real estimator on held-out poses and moves.
+* ``pipeline``: all of it for ``distill.py``.
+"""
+
+from squeeze_jax.distill import collect, model, pipeline, plan, surrogate, validate
+from squeeze_jax.distill.model import SurrogateError, load
+
+__all__ = [
+    "SurrogateError",
+    "collect",
+    "load",
+    "model",
+    "pipeline",
+    "plan",
+    "surrogate",
+    "validate",
+]

@@ -179,8 +179,9 @@ def _run_shard(task):
         for j, est in enumerate(_W["estimators"]):
             T, ok, st, msg = run_estimator(est, frame, _W["scene"])
             T_hat[j, i], valid[j, i], status[j, i] = T, ok, st
-            if msg and len(messages) < 5:
-                messages.append(f"sample {task['start'] + i}: {msg}")
+            if msg and len(messages) < 20:
+                who = getattr(est, "name", getattr(est, "__name__", f"estimator {j}"))
+                messages.append(f"sample {task['start'] + i} ({who}): {msg}")
     if r is None:
         messages.append(_W["error"])
     return task["index"], {"T_hat": T_hat, "valid": valid, "status": status}, messages

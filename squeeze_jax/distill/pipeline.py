@@ -91,6 +91,7 @@ def collect_all(
                 r.update(pose_index=s.pose_index, draw=s.draw)
                 out[j.name][split] = r
                 out[j.name][f"{split}_plan"] = s
+                out[j.name]["move_steps"] = [list(x) for x in steps]
     return out
 
 
@@ -156,6 +157,7 @@ def run(
             "draws": draws,
             "heldout": heldout,
             "move_starts": move_starts,
+            "move_steps": d["move_steps"],
             "command": command,
         }
         fitted = model.fit_and_save(

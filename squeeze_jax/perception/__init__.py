@@ -14,10 +14,13 @@ The image pipeline, in the order the data flows:
 * ``image_estimators``: the image estimators by name (``image_estimator(NAME)``) and
   ``RenderedEstimator``, which renders at ``q`` and then estimates.
 * ``rollout``: episodes whose every estimate comes from a rendered image.
+* ``callback``: the same inside ``jit`` (``jax.pure_callback``), for training in the loop
+  on rendered images (``estimators.make("rendered", image_estimator=NAME)``).
 """
 
 from squeeze_jax.perception import (
     aruco,
+    callback,
     dataset,
     image_estimators,
     keypoints,
@@ -52,6 +55,7 @@ __all__ = [
     "Renderer",
     "T_A_E",
     "aruco",
+    "callback",
     "dataset",
     "gl_backend",
     "image_estimator",

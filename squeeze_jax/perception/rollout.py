@@ -50,6 +50,8 @@ def rollout(
     video_episodes: int = 0,
     fps: float = 2.0,
     progress: bool = True,
+    sees_state: bool = False,
+    oracle: str | None = None,
 ):
     """``evaluation.rollout`` with every estimate taken from a rendered image (host loop).
 
@@ -63,6 +65,13 @@ def rollout(
     applies unchanged. With ``video_dir``, the first ``video_episodes`` episodes are
     written as ``episode_XXX.mp4`` (overlays: detected corners, true axes thin, estimated
     axes thick, the action and the single-pose hand-eye error).
+
+    ``sees_state=True``: ``act(obs, key, state, env_key)`` also sees the state (the
+    model-based baseline). ``oracle`` ("add" or "hand_eye") ignores ``act``: at every step
+    each active episode renders and estimates all 12 neighbours, scores them with the ground
+    truth (the gripper's ADD, or the single-pose hand-eye εt) and moves to the best one if
+    it beats the current pose, keeping the image it scored (``evaluation.make_oracle`` on
+    rendered images; 12 renders per step, so slow).
     """
     import jax.numpy as jnp
 
@@ -78,7 +87,10 @@ def rollout(
     state, _ = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, episodes))
     observe = jax.jit(jax.vmap(env.observe))
     move = jax.jit(jax.vmap(env.move))
-    policy = jax.jit(jax.vmap(act))
+    if oracle not in (None, "add", "hand_eye"):
+        raise ValueError(f"oracle: None, 'add' or 'hand_eye', got {oracle!r}")
+    policy = None if oracle is not None else jax.jit(jax.vmap(act))
+    moves_all = jax.jit(jax.vmap(jax.vmap(env.move, in_axes=(None, 0)), in_axes=(0, None)))
     T_C_R = np.asarray(scene.T_C_R, np.float64)
     K = estimator.K
     n_video = min(int(video_episodes), episodes) if video_dir is not None else 0
@@ -103,6 +115,40 @@ def rollout(
     def he_error_cm(T_hat, T_R_E):
         T = np.asarray(_calibrate(jnp.asarray(T_hat), jnp.asarray(T_R_E)))
         return float(np.linalg.norm(T[:3, 3] - T_C_R[:3, 3]) * 100)
+
+    points_E = np.asarray(scene.points_E, np.float64)
+
+    def true_score(T_hat, ok, T_R_E):
+        if not ok:
+            return np.inf
+        T_R_E = np.asarray(T_R_E, np.float64)
+        if oracle == "hand_eye":
+            return he_error_cm(T_hat, T_R_E)
+        T_true = T_C_R @ T_R_E
+        p_true = points_E @ T_true[:3, :3].T + T_true[:3, 3]
+        p_hat = points_E @ T_hat[:3, :3].T + T_hat[:3, 3]
+        return float(np.mean(np.linalg.norm(p_hat - p_true, axis=-1)))
+
+    def oracle_step(k, state, done):
+        """Greedy ground-truth choice per episode; returns actions and the scored
+        estimates at the chosen neighbours."""
+        mv = moves_all(state, jnp.arange(STOP))
+        m_q, m_T, m_ok = np.asarray(mv.q), np.asarray(mv.T_R_E), np.asarray(mv.moved)
+        T_here, ok_here = np.asarray(state.T_C_E_hat), np.asarray(state.est_valid)
+        T_R_E_here = np.asarray(state.T_R_E)
+        keys = jax.random.split(k, episodes * STOP).reshape(episodes, STOP, -1)
+        acts = np.full(episodes, STOP, np.int32)
+        chosen = {}
+        for e in np.flatnonzero(~done):
+            best, best_s = STOP, true_score(T_here[e], bool(ok_here[e]), T_R_E_here[e])
+            for a in np.flatnonzero(m_ok[e]):
+                _, det = estimator.estimate_one(keys[e, a], m_q[e, a])
+                sc = true_score(np.asarray(det.T_C_E), bool(det.valid), m_T[e, a])
+                if sc < best_s:
+                    best, best_s = int(a), sc
+                    chosen[e] = (np.asarray(det.T_C_E, np.float64), bool(det.valid))
+            acts[e] = best
+        return acts, chosen
 
     def estimate(k, qs, T_R_Es, idx, step, actions):
         """Rendered estimates for episodes ``idx``; writes their video frames."""
@@ -158,7 +204,14 @@ def rollout(
         if done.all():
             break
         k_act, k_img = jax.random.split(k)
-        a = np.asarray(policy(obs, jax.random.split(k_act, episodes)))
+        chosen = None
+        if oracle is not None:
+            a, chosen = oracle_step(k_act, state, done)
+        elif sees_state:
+            ks = jax.random.split(k_act, episodes)
+            a = np.asarray(policy(obs, ks, state, ks))
+        else:
+            a = np.asarray(policy(obs, jax.random.split(k_act, episodes)))
         a = np.where(done, STOP, a)
         mv = move(state, jnp.asarray(a))
         moved = np.asarray(mv.moved) & ~done
@@ -175,7 +228,11 @@ def rollout(
         )
         idx = np.flatnonzero(moved)
         if len(idx):
-            T, ok = estimate(k_img, q_new, np.asarray(state.T_R_E), idx, n + 1, a)
+            if chosen is not None:  # the oracle keeps the images it scored
+                T = np.stack([chosen[e][0] for e in idx])
+                ok = np.array([chosen[e][1] for e in idx])
+            else:
+                T, ok = estimate(k_img, q_new, np.asarray(state.T_R_E), idx, n + 1, a)
             T_j, ok_j = with_estimates(state, idx, T, ok)
             add = reward_add(state.T_R_E, T_j, ok_j)
             add_n = jnp.where(jnp.asarray(moved), add, state.add_n)
