@@ -47,6 +47,12 @@ def _data(folder: Path, sur) -> dict:
 def cmd_validate(folders):
     for f in folders:
         sur = model.load(f)
+        if not list((Path(f) / "samples").glob("heldout_*.npz")):
+            print(
+                f"{f}: no rendered samples (they are not committed); run its TRAIN_COMMAND, "
+                "which resumes from any shards present, then validate again"
+            )
+            continue
         val = validate.validate(
             sur, _data(Path(f), sur), (sur.config["step_t"], sur.config["step_r"])
         )
