@@ -142,7 +142,8 @@ def run_estimator(estimator, frame, scene) -> tuple[np.ndarray, bool, int, str]:
 _W: dict = {}
 
 
-def _init_worker(specs, marker, depth, color_sigma, depth_sigma_m):
+def _init_worker(specs, marker, depth, color_sigma, depth_sigma_m, renderer=None):
+    """Per process: the scene, the estimators and a renderer (MuJoCo's unless given)."""
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
     from squeeze_jax.perception.render import Renderer, RenderError
     from squeeze_jax.scene import load_scene
@@ -151,11 +152,12 @@ def _init_worker(specs, marker, depth, color_sigma, depth_sigma_m):
     _W["estimators"] = [resolve(s) for s in specs]
     _W["depth"] = depth
     _W["noise"] = (color_sigma, depth_sigma_m)
-    try:
-        _W["renderer"] = Renderer(_W["scene"], marker=marker)
-        _W["error"] = ""
-    except RenderError as e:
-        _W["renderer"], _W["error"] = None, str(e)
+    _W["renderer"], _W["error"] = renderer, ""
+    if renderer is None:
+        try:
+            _W["renderer"] = Renderer(_W["scene"], marker=marker)
+        except RenderError as e:
+            _W["error"] = str(e)
 
 
 def _run_shard(task):
@@ -187,22 +189,8 @@ def _run_shard(task):
     return task["index"], {"T_hat": T_hat, "valid": valid, "status": status}, messages
 
 
-def _run_local(specs, marker, depth, noise, tasks, scene=None, renderer=None):
-    if renderer is None:
-        _init_worker(specs, marker, depth, *noise)
-    else:
-        from squeeze_jax.scene import load_scene
-
-        _W.update(
-            estimators=[resolve(s) for s in specs],
-            depth=depth,
-            noise=noise,
-            renderer=renderer,
-            error="",
-            scene=load_scene(),
-        )
-    if scene is not None:
-        _W["scene"] = scene
+def _run_local(specs, marker, depth, noise, tasks, renderer=None):
+    _init_worker(specs, marker, depth, *noise, renderer=renderer)
     for t in tasks:
         yield _run_shard(t)
 
@@ -245,7 +233,6 @@ def collect(
     color_sigma: float | None = None,
     depth_sigma_m: float | None = None,
     progress: bool = True,
-    scene=None,
     renderer=None,
 ) -> list[dict]:
     """Render every ``q[i]`` with noise seed ``seeds[i]``, run each estimator of ``specs``
@@ -326,7 +313,7 @@ def collect(
             for out in pool.imap_unordered(_run_shard, tasks):
                 write(*out)
     else:
-        for out in _run_local(specs_w, marker, depth, noise, tasks, scene, renderer):
+        for out in _run_local(specs_w, marker, depth, noise, tasks, renderer):
             write(*out)
     if bar is not None:
         bar.close()

@@ -91,7 +91,8 @@ def collect_all(
                 r.update(pose_index=s.pose_index, draw=s.draw)
                 out[j.name][split] = r
                 out[j.name][f"{split}_plan"] = s
-                out[j.name]["move_steps"] = [list(x) for x in steps]
+        for j in group:
+            out[j.name]["move_steps"] = [list(x) for x in steps]
     return out
 
 

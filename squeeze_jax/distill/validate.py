@@ -20,6 +20,7 @@ with one draw at most ``sqrt(r12)`` (the reliability bound of classical test the
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import jax
@@ -104,11 +105,9 @@ def _pooled_rho(pred, draws) -> tuple[float, int]:
 
 def _median_valid(x, valid):
     """Median over axis 0 of ``x`` where ``valid`` (NaN where no draw is valid)."""
-    return (
-        np.nanmedian(np.where(valid, x, np.nan), 0)
-        if valid.any(0).all()
-        else np.array([np.median(c[v]) if v.any() else np.nan for c, v in zip(x.T, valid.T)])
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns are meant
+        return np.nanmedian(np.where(valid, x, np.nan), 0)
 
 
 def errors(T_C_E, T_hat, T_C_R):
@@ -126,26 +125,32 @@ def errors(T_C_E, T_hat, T_C_R):
     return et, er, he
 
 
+def _draw_fn(sur: M.Surrogate):
+    """The jitted (draws, poses) sampler of ``sur``, built once per surrogate."""
+    if "_draw_fn" not in sur.__dict__:
+        from squeeze_jax.estimators import _se3_perturb
+
+        def one(k, T, qq):
+            xi, ok = sample_error(sur, k, T, qq)
+            return _se3_perturb(T, xi[:3], xi[3:]), ok
+
+        sur._draw_fn = jax.jit(jax.vmap(jax.vmap(one, (0, 0, 0)), (0, None, None)))
+    return sur._draw_fn
+
+
 def surrogate_draws(sur: M.Surrogate, key, T_C_E, q, n_draws: int):
     """``n_draws`` surrogate estimates at each pose: T_hat (n_draws, N, 4, 4), valid."""
-    from squeeze_jax.estimators import _se3_perturb
-
     T_C_E = jnp.asarray(T_C_E, jnp.float32)
     q = jnp.asarray(q, jnp.float32)
-
-    def one(k, T, qq):
-        xi, ok = sample_error(sur, k, T, qq)
-        return _se3_perturb(T, xi[:3], xi[3:]), ok
-
-    f = jax.jit(jax.vmap(jax.vmap(one, (0, 0, 0)), (0, None, None)))
+    f = _draw_fn(sur)
     n = T_C_E.shape[0]
     keys = jax.random.split(key, n_draws * n).reshape(n_draws, n, -1)
     T, ok = f(keys, T_C_E, q)
     return np.asarray(T, np.float64), np.asarray(ok, bool)
 
 
-def _pose_means(vals, valid, pose_index, draw, n_pose):
-    """Per pose: the mean of draws 0 and 1 where both are valid (NaN otherwise), and each."""
+def _by_draw(vals, valid, pose_index, draw, n_pose):
+    """(2, n_pose): each pose's value at draw 0 and at draw 1 (NaN where invalid)."""
     d = np.full((2, n_pose), np.nan)
     for k in (0, 1):
         s = (draw == k) & valid
@@ -203,7 +208,7 @@ def validate(sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: in
     typical = {n: _median_valid(x, vs) for n, x in (("et", set_), ("er", ser), ("he", she))}
     per_pose = {}
     for name, vals in (("ee_et", et), ("ee_er", er), ("hand_eye_et", he)):
-        d = _pose_means(vals, v, pidx, draw, n_pose)
+        d = _by_draw(vals, v, pidx, draw, n_pose)
         s = typical[{"ee_et": "et", "ee_er": "er", "hand_eye_et": "he"}[name]]
         both = np.all(np.isfinite(d), 0)
         r12 = spearman(d[0, both], d[1, both])
@@ -266,7 +271,7 @@ def validate(sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: in
     mdraw = np.asarray(mv["draw"])
     _, _, mhe = errors(mv["T_C_E"], mv["T_hat"], T_C_R)
     mv_valid = np.asarray(mv["valid"], bool)
-    d = _pose_means(mhe, mv_valid, mp, mdraw, S * Cn).reshape(2, S, Cn)
+    d = _by_draw(mhe, mv_valid, mp, mdraw, S * Cn).reshape(2, S, Cn)
     first = mdraw == 0
     T_cfg = np.zeros((S * Cn, 4, 4))
     T_cfg[mp[first]] = mv["T_C_E"][first]
