@@ -113,7 +113,7 @@ class MarkerParams:
     setting that matched the paper's Gazebo errors (0.689 cm / 0.892° median).
     """
 
-    side_m: float = 0.2
+    side_m: float | None = None  # marker side (m); None: the scene's (``Scene.marker_side``)
     sigma_px: float = 0.10  # corner noise std, fronto-parallel
     foreshortening_gain: float = 1.0  # noise *= 1 + gain (1/cos - 1)
     blur_px: float = 0.015  # extra isotropic noise std
@@ -153,8 +153,9 @@ FAMILIES = {
 class Estimator:
     """A pose estimator: call it as ``estimate(key, scene, q) -> (T_C_E_hat, valid)``.
 
-    ``q`` (..., 6); outputs (..., 4, 4) and (...,). ``step_t`` / ``step_r`` are the
-    family's action step sizes in the paper (metres, radians), used by the environment.
+    ``q`` (..., n) for the scene's n joints; outputs (..., 4, 4) and (...,). ``step_t`` /
+    ``step_r`` are the family's action step sizes in the paper (metres, radians), used by
+    the environment.
     """
 
     name: str
@@ -166,7 +167,7 @@ class Estimator:
     solve: Callable = dataclasses.field(repr=False)  # (scene, q, measurement) -> (T, valid)
 
     def single(self, key, scene: Scene, q):
-        """Unbatched estimate for one configuration (6,), for use inside jit (the env's).
+        """Unbatched estimate for one configuration (n,), for use inside jit (the env's).
 
         ``valid`` is the family's own test (PnP converged, enough points, marker seen...)
         AND the joints are finite and inside their limits AND the estimate is finite.
@@ -183,7 +184,7 @@ class Estimator:
         return jnp.where(keep, T, jnp.eye(4, dtype=T.dtype)), valid & keep
 
     def __call__(self, key, scene: Scene, q):
-        """Estimates ``(T_C_E_hat (..., 4, 4), valid (...,))`` for joints ``q`` (..., 6).
+        """Estimates ``(T_C_E_hat (..., 4, 4), valid (...,))`` for joints ``q`` (..., n).
 
         Eagerly, non-finite or out-of-limit ``q`` raises a ``ValueError``; under ``jit``
         they give ``valid = False`` and the identity (see ``single``).
@@ -192,18 +193,18 @@ class Estimator:
         batch = q.shape[:-1]
         n = int(np.prod(batch, dtype=int))
         keys = jax.random.split(key, max(n, 1))[:n]
-        flat = q.reshape(-1, 6)
+        flat = q.reshape(-1, scene.n_joints)
         T, valid = jax.vmap(lambda k, qq: self.single(k, scene, qq))(keys, flat)
         return T.reshape(batch + (4, 4)), valid.reshape(batch)
 
     def measurements(self, key, scene: Scene, q):
-        """The simulated measurements (pixels, depth points, ...) for ``q`` (..., 6), with
+        """The simulated measurements (pixels, depth points, ...) for ``q`` (..., n), with
         the same keys as ``__call__``: feed them to another solver to compare."""
         q = kinematics.check_q(scene, q)
         batch = q.shape[:-1]
         n = int(np.prod(batch, dtype=int))
         keys = jax.random.split(key, max(n, 1))[:n]
-        m = jax.vmap(lambda k, qq: self.measure(k, scene, qq))(keys, q.reshape(-1, 6))
+        m = jax.vmap(lambda k, qq: self.measure(k, scene, qq))(keys, q.reshape(-1, scene.n_joints))
         return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), m)
 
 
@@ -391,10 +392,13 @@ def _make_marker(seed: int, p: MarkerParams):
     T_mount = se3._make(
         se3._exp_so3(p.mount_error_deg * _DEG * mount[:3]), p.mount_error_m * mount[3:]
     )  # true plate pose in the nominal plate frame
-    corners = jnp.asarray(marker_corners(p.side_m), jnp.float32)
     cos_max = float(np.cos(p.max_view_deg * _DEG))
 
+    def side_of(scene: Scene) -> float:
+        return float(p.side_m if p.side_m is not None else scene.marker_side)
+
     def measure(key, scene: Scene, q):
+        corners = jnp.asarray(marker_corners(side_of(scene)), jnp.float32)
         T_R_M = kinematics._fk_marker(scene, q)
         T_C_A = scene.T_C_R @ T_R_M @ T_mount.astype(T_R_M.dtype) @ _T_M_ARUCO
         uv, z = camera._project(scene.K, T_C_A, corners)
@@ -415,7 +419,7 @@ def _make_marker(seed: int, p: MarkerParams):
     def solve(scene: Scene, q, m):
         del q
         T_C_A_hat, _, ok = solvers.pnp_square(
-            scene.K, p.side_m, m["uv"], iters=p.pnp_iters, max_rms_px=p.max_rms_px
+            scene.K, side_of(scene), m["uv"], iters=p.pnp_iters, max_rms_px=p.max_rms_px
         )
         T_E_M = se3._inverse(scene.T_6_E) @ scene.T_6_M
         T_A_E = se3._inverse(T_E_M @ jnp.asarray(_T_M_ARUCO, T_E_M.dtype))
@@ -502,6 +506,8 @@ def make(name: str, seed: int = 0, **params) -> Estimator:
     p = cls(**params)
     for f in dataclasses.fields(p):
         v = getattr(p, f.name)
+        if v is None and f.name == "side_m":  # the scene's marker side
+            continue
         if not np.isfinite(v) or v < 0:
             raise ValueError(f"params: {f.name} must be finite and >= 0, got {v}")
     if step_t <= 0 or step_r <= 0:

@@ -192,7 +192,8 @@ def make_model_based(env: Env, min_gain: float = 0.0) -> Callable:
     if family_of(env.config.estimator, env.config.estimator_params) == "marker":
         from squeeze_jax.estimators import _T_M_ARUCO, MarkerParams, marker_corners
 
-        side = float(dict(env.config.estimator_params).get("side_m", MarkerParams().side_m))
+        side = dict(env.config.estimator_params).get("side_m", MarkerParams().side_m)
+        side = float(side if side is not None else sc.marker_side)
 
         T_E_A = se3._inverse(sc.T_6_E) @ sc.T_6_M @ jnp.asarray(_T_M_ARUCO, sc.T_6_M.dtype)
         keypoints_E = se3._transform_points(T_E_A, jnp.asarray(marker_corners(side), T_E_A.dtype))

@@ -1,7 +1,7 @@
 """Forward and inverse kinematics of the tool frame, compiled from the scene's MjModel.
 
-The hot path is a closed-form product over the 6 hinge joints (``Scene.T_parent``,
-``Scene.joint_axis``), equal to MuJoCo's ``mj_kinematics`` of site ``tool_frame`` and to
+The hot path is a closed-form product over the n hinge joints (``Scene.T_parent``,
+``Scene.joint_axis``), equal to MuJoCo's ``mj_kinematics`` of the tool site and to
 ``mjx.kinematics``; ``fk_mjx`` keeps the MJX computation as the checked reference.
 
 All functions take any leading batch shape, are pure, and work under ``jax.jit`` and
@@ -46,6 +46,7 @@ __all__ = [
     "IKResult",
     "within_limits",
     "check_q",
+    "with_backend",
 ]
 
 _LIMIT_TOL = 1e-6
@@ -55,8 +56,9 @@ _LIMIT_TOL = 1e-6
 
 
 def check_q(scene: Scene, q, name: str = "q"):
-    """Boundary check of joint angles: shape (..., 6), finite, inside the joint limits."""
-    q = check_shape(name, q, (6,))
+    """Boundary check of joint angles: shape (..., n), finite, inside the joint limits."""
+    n = scene.n_joints
+    q = check_shape(name, q, (n,))
     a = concrete_numpy(q)
     if a is not None:
         check_finite(name, a)
@@ -64,9 +66,9 @@ def check_q(scene: Scene, q, name: str = "q"):
         out = (a < lo - _LIMIT_TOL) | (a > hi + _LIMIT_TOL)
         if np.any(out):
             j = int(np.argwhere(out)[0][-1])
-            v = float(a.reshape(-1, 6)[np.argwhere(out.reshape(-1, 6))[0][0], j])
+            v = float(a.reshape(-1, n)[np.argwhere(out.reshape(-1, n))[0][0], j])
             raise ValueError(
-                f"{name}: joint_{j + 1} = {v:.4f} rad is outside its limits "
+                f"{name}: {scene.joint_names[j]} = {v:.4f} rad is outside its limits "
                 f"[{lo[j]:.4f}, {hi[j]:.4f}] ({int(out.sum())} value(s) out of range)"
             )
     return jnp.asarray(q)
@@ -104,14 +106,16 @@ def _hinge_blocks(scene: Scene):
 
 
 def _joint_frames(scene: Scene, q):
-    """Rotations (..., 7, 3, 3) and origins (..., 7, 3) of frames 0 (base) to 6, in R."""
+    """Rotations (..., n+1, 3, 3) and origins (..., n+1, 3) of frames 0 (base) to n, in R."""
+    if scene.kinematics == "mjx":
+        return _mjx_map(scene, q, lambda d: _mjx_frames(scene, d))
     A, B, C, tp = _hinge_blocks(scene)
     s, c = jnp.sin(q), 1.0 - jnp.cos(q)
     batch = q.shape[:-1]
     R = jnp.broadcast_to(jnp.eye(3, dtype=q.dtype), batch + (3, 3))
     t = jnp.zeros(batch + (3,), dtype=q.dtype)
     Rs, ts = [R], [t]
-    for k in range(6):
+    for k in range(scene.n_joints):
         local = A[k] + s[..., k, None, None] * B[k] + c[..., k, None, None] * C[k]
         t = t + jnp.einsum("...ij,j->...i", R, tp[k])
         R = R @ local
@@ -127,17 +131,21 @@ def _compose_fixed(R6, t6, T_6_X):
 
 
 def _fk(scene: Scene, q):
+    if scene.kinematics == "mjx":
+        return _mjx_map(scene, q, lambda d: _mjx_site(scene, d, scene.names[0]))
     Rs, ts = _joint_frames(scene, q)
-    return _compose_fixed(Rs[..., 6, :, :], ts[..., 6, :], scene.T_6_E)
+    return _compose_fixed(Rs[..., -1, :, :], ts[..., -1, :], scene.T_6_E)
 
 
 def _fk_marker(scene: Scene, q):
+    if scene.kinematics == "mjx":
+        return _mjx_map(scene, q, lambda d: _mjx_site(scene, d, scene.names[2]))
     Rs, ts = _joint_frames(scene, q)
-    return _compose_fixed(Rs[..., 6, :, :], ts[..., 6, :], scene.T_6_M)
+    return _compose_fixed(Rs[..., -1, :, :], ts[..., -1, :], scene.T_6_M)
 
 
 def fk(scene: Scene, q, *, with_valid: bool = False):
-    """Pose T_R_E (..., 4, 4) of the tool frame in the robot base for joints q (..., 6).
+    """Pose T_R_E (..., 4, 4) of the tool frame in the robot base for joints q (..., n).
 
     With ``with_valid=True`` returns ``(T_R_E, valid)`` where ``valid`` (...,) is False for
     joints outside the limits or non-finite (only possible under ``jit``: eagerly they
@@ -159,7 +167,7 @@ def fk_marker(scene: Scene, q, *, with_valid: bool = False):
 
 
 def joint_frames(scene: Scene, q):
-    """Frames 0..6 of the chain as transforms (..., 7, 4, 4) in R (frame 6: last joint)."""
+    """Frames 0..n of the chain as transforms (..., n+1, 4, 4) in R (frame n: last joint)."""
     q = check_q(scene, q)
     Rs, ts = _joint_frames(scene, _sanitize_q(scene, q))
     return se3._make(Rs, ts)
@@ -171,17 +179,17 @@ def fk_mjx(scene: Scene, q):
     Returns T_R_E (..., 4, 4). Vectorised with ``jax.vmap`` over the batch.
     """
     q = check_q(scene, q)
-    return _fk_mjx_fn(scene.mj_model)(jnp.asarray(q))
+    return _fk_mjx_fn(scene.mj_model, scene.names[0])(jnp.asarray(q))
 
 
 @functools.lru_cache(maxsize=8)
-def _fk_mjx_fn(mj_model):
+def _fk_mjx_fn(mj_model, site_name: str = "tool_frame"):
     """The jitted, batched MJX FK of ``mj_model``'s tool frame (compiled once per model)."""
     from squeeze_jax.scene import _mjx_model, import_mjx
 
     mjx = import_mjx()
     mx = _mjx_model(mj_model)
-    site = mj_model.site("tool_frame").id
+    site = mj_model.site(site_name).id
 
     def single(q):
         d = mjx.make_data(mx)
@@ -195,24 +203,118 @@ def _fk_mjx_fn(mj_model):
     return jax.jit(batched)
 
 
+# --------------------------------------------------------------------------- MJX backend
+
+
+def with_backend(scene: Scene, kinematics: str) -> Scene:
+    """The scene with its kinematics computed by ``"chain"`` (the compiled product, the
+    default) or ``"mjx"`` (``mjx.kinematics`` and ``mjx.jac`` on ``scene.mj_model``).
+
+    Every function of this module, and so the validity test, the sampler, the estimators
+    and the environment, then runs on that backend; both give the same poses to float
+    rounding (tests/test_cell.py checks them on every shipped cell).
+    """
+    if kinematics not in ("chain", "mjx"):
+        raise ValueError(f"kinematics: 'chain' or 'mjx', got {kinematics!r}")
+    return scene.replace(kinematics=kinematics)
+
+
+def _mjx_map(scene: Scene, q, fn, *, com: bool = False):
+    """``fn(d)`` of the MJX data after ``mjx.kinematics`` (and ``mjx.com_pos``, needed by
+    ``mjx.jac``) at each configuration of q (..., n), batched with ``vmap``."""
+    from squeeze_jax.scene import import_mjx
+
+    mjx = import_mjx()
+    mx = scene.mjx_model
+
+    def one(qq):
+        d = mjx.make_data(mx)
+        d = mjx.kinematics(mx, d.replace(qpos=qq.astype(d.qpos.dtype)))
+        return fn(mjx.com_pos(mx, d) if com else d)
+
+    out = jax.vmap(one)(q.reshape((-1, scene.n_joints)))
+    return jax.tree_util.tree_map(lambda x: x.reshape(q.shape[:-1] + x.shape[1:]), out)
+
+
+def _T_R_W(scene: Scene, dtype):
+    """The world in the base frame R (the base body's pose at any q: it has no joint)."""
+    b = scene.chain_bodies[0]
+    if b == 0:
+        return jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype)
+    m = scene.mj_model
+    d = _base_data(m)
+    R_W_R = np.asarray(d.xmat[b]).reshape(3, 3)
+    return jnp.asarray(R_W_R.T, dtype), jnp.asarray(-R_W_R.T @ d.xpos[b], dtype)
+
+
+@functools.lru_cache(maxsize=8)
+def _base_data(m):
+    import mujoco
+
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    return d
+
+
+def _mjx_frames(scene: Scene, d):
+    """Chain frames 0..n in R from MJX data: body orientations at the joint anchors."""
+    R_RW, t_RW = _T_R_W(scene, d.xpos.dtype)
+    bodies = jnp.asarray(scene.chain_bodies[1:])
+    joints = jnp.asarray(scene.mj_model.body_jntadr[np.asarray(scene.chain_bodies[1:])])
+    Rk = jnp.einsum("ij,...kjl->...kil", R_RW, d.xmat[..., bodies, :, :])
+    tk = jnp.einsum("ij,...kj->...ki", R_RW, d.xanchor[..., joints, :]) + t_RW
+    batch = Rk.shape[:-3]
+    R0 = jnp.broadcast_to(jnp.eye(3, dtype=Rk.dtype), batch + (1, 3, 3))
+    t0 = jnp.zeros(batch + (1, 3), Rk.dtype)
+    return jnp.concatenate([R0, Rk], -3), jnp.concatenate([t0, tk], -2)
+
+
+def _mjx_site(scene: Scene, d, name: str):
+    R_RW, t_RW = _T_R_W(scene, d.xpos.dtype)
+    i = scene.mj_model.site(name).id
+    R = jnp.einsum("ij,...jl->...il", R_RW, d.site_xmat[..., i, :, :])
+    t = jnp.einsum("ij,...j->...i", R_RW, d.site_xpos[..., i, :]) + t_RW
+    return se3._make(R, t)
+
+
+def _mjx_pose_and_jacobian(scene: Scene, q):
+    """T_R_E and MJX's Jacobian (``mjx.jac`` of the tool site's point on its body)."""
+    from squeeze_jax.scene import import_mjx
+
+    mjx = import_mjx()
+    mx = scene.mjx_model
+    site = scene.mj_model.site(scene.names[0]).id
+    body = int(scene.mj_model.site_bodyid[site])
+
+    def one(d):
+        T = _mjx_site(scene, d, scene.names[0])
+        R_RW, _ = _T_R_W(scene, T.dtype)
+        jacp, jacr = mjx.jac(mx, d, d.site_xpos[site], body)  # (nv, 3) each, in W
+        return T, jnp.concatenate([R_RW @ jacp.T, R_RW @ jacr.T], 0)
+
+    return _mjx_map(scene, q, one, com=True)
+
+
 # --------------------------------------------------------------------------- Jacobian, IK
 
 
 def _pose_and_jacobian(scene: Scene, q):
-    """T_R_E and the geometric Jacobian (..., 6, 6): rows [v; w] in R, columns joints."""
+    """T_R_E and the geometric Jacobian (..., 6, n): rows [v; w] in R, columns joints."""
+    if scene.kinematics == "mjx":
+        return _mjx_pose_and_jacobian(scene, q)
     Rs, ts = _joint_frames(scene, q)
-    T = _compose_fixed(Rs[..., 6, :, :], ts[..., 6, :], scene.T_6_E)
+    T = _compose_fixed(Rs[..., -1, :, :], ts[..., -1, :], scene.T_6_E)
     p = T[..., :3, 3]
     # Axis of joint k in R: frame k's rotation applied to its local axis.
     z = jnp.einsum("...kij,kj->...ki", Rs[..., 1:, :, :], scene.joint_axis)
     o = ts[..., 1:, :]
     Jv = jnp.cross(z, p[..., None, :] - o)
-    J = jnp.concatenate([Jv, z], axis=-1)  # (..., 6 joints, 6)
+    J = jnp.concatenate([Jv, z], axis=-1)  # (..., n joints, 6)
     return T, jnp.swapaxes(J, -1, -2)
 
 
 def jacobian(scene: Scene, q, *, with_valid: bool = False):
-    """Geometric Jacobian (..., 6, 6) of the tool frame: [linear; angular] in R.
+    """Geometric Jacobian (..., 6, n) of the tool frame: [linear; angular] in R.
 
     With ``with_valid=True`` returns ``(J, valid)``; ``valid`` (...,) is False for joints
     outside the limits or non-finite (under ``jit``; eagerly they raise), where ``J`` is
@@ -225,7 +327,7 @@ def jacobian(scene: Scene, q, *, with_valid: bool = False):
 
 
 class IKResult(NamedTuple):
-    q: jnp.ndarray  # (..., 6) joint solution (clipped to the limits)
+    q: jnp.ndarray  # (..., n) joint solution (clipped to the limits)
     ok: jnp.ndarray  # (...,) converged within tolerances
     pos_err: jnp.ndarray  # (...,) metres
     rot_err: jnp.ndarray  # (...,) radians
@@ -266,7 +368,7 @@ def _ik(
         q, cost, e, J, lam = carry
         JtJ = jnp.swapaxes(J, -1, -2) @ J
         g = jnp.einsum("...ji,...j->...i", J, e)
-        H = JtJ + lam[..., None, None] * jnp.eye(6, dtype=q.dtype)
+        H = JtJ + lam[..., None, None] * jnp.eye(q.shape[-1], dtype=q.dtype)
         dq = jnp.linalg.solve(H, g[..., None])[..., 0]
         q_new = jnp.clip(q + dq, scene.q_low, scene.q_high)
         cost_new, e_new, J_new = cost_of(q_new)
@@ -308,7 +410,7 @@ def ik(
     Levenberg-Marquardt on the residual ``[t* - t, w log(R* R^T)]`` (metres, radians,
     ``w = rot_weight`` metres per radian) with the geometric Jacobian, a fixed number of
     iterations (jit-friendly), steps clipped to the joint limits and rejected when they
-    do not lower the cost. ``q0`` (..., 6) broadcasts against the target batch (..., 4, 4).
+    do not lower the cost. ``q0`` (..., n) broadcasts against the target batch (..., 4, 4).
 
     Returns ``(q, ok)``, or ``IKResult(q, ok, pos_err, rot_err)`` with ``full_output``.
     ``ok`` is True exactly where ``q`` is a solution: within the joint limits, within
@@ -338,7 +440,7 @@ def ik(
     target_ok = jnp.asarray(transform_p(T_t))
     T_t = jnp.where(target_ok[..., None, None], T_t, jnp.eye(4, dtype=dtype))
     q0 = jnp.clip(_sanitize_q(scene, q0), scene.q_low - _LIMIT_TOL, scene.q_high + _LIMIT_TOL)
-    q0 = jnp.broadcast_to(q0, batch + (6,))
+    q0 = jnp.broadcast_to(q0, batch + (scene.n_joints,))
     T_t = jnp.broadcast_to(T_t, batch + (4, 4))
     target_ok = jnp.broadcast_to(target_ok, batch)
     res = _ik(scene, q0, T_t, iters, pos_tol, rot_tol, rot_weight, damping)

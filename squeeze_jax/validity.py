@@ -45,6 +45,12 @@ def segment_distance(p1, q1, p2, q2):
         t < 0, jnp.clip(-c / a_s, 0, 1), jnp.where(t > 1, jnp.clip((b - c) / a_s, 0, 1), s)
     )
     t = jnp.clip(t, 0, 1)
+    # Degenerate segments (spheres are capsules of zero length): Ericson's special cases.
+    deg1, deg2 = a <= eps, e <= eps
+    s = jnp.where(deg2 & ~deg1, jnp.clip(-c / a_s, 0, 1), s)
+    t = jnp.where(deg2, 0.0, t)
+    s = jnp.where(deg1, 0.0, s)
+    t = jnp.where(deg1 & ~deg2, jnp.clip(f / e_s, 0, 1), t)
     diff = (p1 + d1 * s[..., None]) - (p2 + d2 * t[..., None])
     return jnp.sqrt(jnp.maximum(jnp.sum(diff * diff, -1), 0.0))
 
@@ -125,7 +131,7 @@ def _validity(scene: Scene, q, clearance_m, margin_px):
 
 
 def validity(scene: Scene, q, *, clearance_m: float = 0.0, margin_px: float = 10.0):
-    """Check joints ``q`` (..., 6): limits, no collision (clearance > ``clearance_m``) and the
+    """Check joints ``q`` (..., n): limits, no collision (clearance > ``clearance_m``) and the
     gripper inside the camera image. Returns a ``Validity`` of (...,) arrays.
 
     Unlike ``fk``, joints outside the limits are not an error here: they give
@@ -133,6 +139,6 @@ def validity(scene: Scene, q, *, clearance_m: float = 0.0, margin_px: float = 10
     """
     from squeeze_jax._checks import check_finite, check_shape
 
-    q = check_shape("q", q, (6,))
+    q = check_shape("q", q, (scene.n_joints,))
     check_finite("q", q)
     return _validity(scene, jnp.asarray(q), clearance_m, margin_px)

@@ -101,6 +101,17 @@ def test_segment_distance_hand_computed():
     np.testing.assert_allclose(
         segment_distance(p(0, 0, 0), p(0, 0, 1), p(-1, 2, 0.5), p(1, 2, 0.5)), 2.0
     )
+    # A point (a sphere's zero-length segment) against a segment, in either order, and
+    # two points: distance to the segment's nearest point, not to its first endpoint.
+    np.testing.assert_allclose(
+        segment_distance(p(0, 0, 0), p(4, 0, 0), p(3, 1, 0), p(3, 1, 0)), 1.0
+    )
+    np.testing.assert_allclose(
+        segment_distance(p(3, 1, 0), p(3, 1, 0), p(0, 0, 0), p(4, 0, 0)), 1.0
+    )
+    np.testing.assert_allclose(
+        segment_distance(p(1, 2, 3), p(1, 2, 3), p(1, 2, 5), p(1, 2, 5)), 2.0
+    )
 
 
 @pytest.mark.parametrize("mode", ["eager", "jit"])

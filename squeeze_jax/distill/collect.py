@@ -249,8 +249,8 @@ def collect(
 
     q = np.asarray(q, np.float64)
     seeds = np.asarray(seeds, np.int64)
-    if q.ndim != 2 or q.shape[1] != 6 or not np.all(np.isfinite(q)):
-        raise CollectError(f"q: a finite (N, 6) array, got shape {q.shape}")
+    if q.ndim != 2 or q.shape[1] < 6 or not np.all(np.isfinite(q)):
+        raise CollectError(f"q: a finite (N, n_joints) array, got shape {q.shape}")
     if seeds.shape != (len(q),):
         raise CollectError(f"seeds: shape ({len(q)},), got {seeds.shape}")
     if len(specs) != len(out_dirs) or not specs:

@@ -134,7 +134,7 @@ class RenderedMarker(RendersAtQ):
 
     scene: Scene
     color_sigma: float = COLOR_SIGMA
-    side_m: float = 0.2
+    side_m: float | None = None  # None: the scene's marker side
     max_rms_px: float = 3.0
     strict: bool = False
     renderer_kwargs: dict = dataclasses.field(default_factory=dict)
@@ -146,6 +146,8 @@ class RenderedMarker(RendersAtQ):
         # T_A_E: the nominal plate mounting, as the jitted marker estimator uses it.
         self.T_A_E = T_A_E(self.scene)
         self.K = np.asarray(self.scene.K, np.float64)
+        if self.side_m is None:
+            self.side_m = float(self.scene.marker_side)
 
     def _one(self, key, q):
         r = self.renderer
@@ -158,7 +160,7 @@ class RenderedMarker(RendersAtQ):
         return frame, det
 
     def estimate_one(self, key, q):
-        """Render ``q`` (6,) and estimate: ``(frame, ImageDetection)`` (for rollouts)."""
+        """Render ``q`` (n,) and estimate: ``(frame, ImageDetection)`` (for rollouts)."""
         frame, d = self._one(key, q)
         T = d.T_C_A @ self.T_A_E if d.valid else np.eye(4)
         return frame, ImageDetection(T, bool(d.valid), d.corners, d.reason)
@@ -173,13 +175,13 @@ class RenderedMarker(RendersAtQ):
 
 def true_marker_corners_px(scene: Scene, q) -> tuple[np.ndarray, np.ndarray]:
     """Projected true plate corners (..., 4, 2) (IPPE_SQUARE order, nominal mounting) and
-    the cosine of the viewing angle (...,) for configurations ``q`` (..., 6)."""
+    the cosine of the viewing angle (...,) for configurations ``q`` (..., n)."""
     from squeeze_jax import camera, kinematics
     from squeeze_jax.estimators import marker_corners
 
     q = jax.numpy.asarray(q)
     T_C_A = scene.T_C_R @ kinematics._fk_marker(scene, q) @ jax.numpy.asarray(_T_M_ARUCO, q.dtype)
-    corners = jax.numpy.asarray(marker_corners(0.2), q.dtype)
+    corners = jax.numpy.asarray(marker_corners(scene.marker_side), q.dtype)
     uv, _ = jax.vmap(lambda T: camera._project(scene.K, T, corners))(T_C_A.reshape(-1, 4, 4))
     t = T_C_A[..., :3, 3]
     cos_view = -jax.numpy.sum(T_C_A[..., :3, 2] * t, -1) / jax.numpy.linalg.norm(t, axis=-1)

@@ -56,14 +56,15 @@ def _rgb(frame):
 class MarkerImageEstimator:
     """``marker``: ArUco detection and IPPE_SQUARE PnP, then the nominal plate mounting."""
 
-    side_m: float = 0.2
+    side_m: float | None = None  # None: the scene's marker side
     max_rms_px: float = 3.0
     name: str = "marker"
     needs_depth: bool = False
 
     def detect(self, frame, scene: Scene) -> ImageDetection:
         K = np.asarray(scene.K, np.float64)
-        d = aruco.marker_from_image(_rgb(frame), K, side_m=self.side_m, max_rms_px=self.max_rms_px)
+        side = self.side_m if self.side_m is not None else scene.marker_side
+        d = aruco.marker_from_image(_rgb(frame), K, side_m=side, max_rms_px=self.max_rms_px)
         T = d.T_C_A @ aruco.T_A_E(scene) if d.valid else np.eye(4)
         return ImageDetection(T, bool(d.valid), d.corners, d.reason)
 

@@ -197,15 +197,15 @@ def _check_texture(tex, marker_id: int, dictionary: int) -> np.ndarray:
 class Renderer:
     """Offscreen RGB(-D) renderer of the scene camera (``with Renderer(scene) as r:``).
 
-    ``render(q, key)`` draws configuration ``q`` (6,) and adds the image noise. Sites and
+    ``render(q, key)`` draws configuration ``q`` (n,) and adds the image noise. Sites and
     the gripper's collision capsule are hidden; shadows and the table's reflection are off
     by default (on, they cost ~5x on a software renderer).
 
     Args:
       scene: ``sj.load_scene()``; its MjModel is copied (the texture is written into the
         copy).
-      width, height: image size; the intrinsics are the MJCF camera's (``scene.K`` at
-        640x480).
+      width, height: image size; default the scene camera's resolution, at which
+        ``scene.K`` holds.
       backend: "egl" or "osmesa"; None picks one (``gl_backend``).
       texture: the plate image, uint8 (S, S[, 3]) as printed; default ``aruco_texture()``.
       marker: draw the ArUco plate (geom group 4).
@@ -220,8 +220,8 @@ class Renderer:
         self,
         scene: Scene,
         *,
-        width: int = 640,
-        height: int = 480,
+        width: int | None = None,
+        height: int | None = None,
         backend: str | None = None,
         texture=None,
         marker: bool = True,
@@ -234,6 +234,8 @@ class Renderer:
     ):
         if not isinstance(scene, Scene):
             raise ValueError(f"scene: a squeeze_jax Scene (sj.load_scene()), got {type(scene)}")
+        width = scene.image_size[0] if width is None else width
+        height = scene.image_size[1] if height is None else height
         for name, v in (("width", width), ("height", height)):
             if not (isinstance(v, int | np.integer) and 16 <= v <= 4096):
                 raise ValueError(f"{name}: an integer in [16, 4096], got {v!r}")
@@ -241,8 +243,8 @@ class Renderer:
         self.width, self.height = int(width), int(height)
         self.backend = gl_backend(backend)
         base = scene.mj_model if mj_model is None else mj_model
-        if not isinstance(base, mujoco.MjModel) or base.nq < 6:
-            raise ValueError("mj_model: a mujoco.MjModel with the scene's 6 joints")
+        if not isinstance(base, mujoco.MjModel) or base.nq != scene.n_joints:
+            raise ValueError(f"mj_model: a mujoco.MjModel with the scene's {scene.n_joints} joints")
         m = copy.deepcopy(base)
         m.vis.global_.offwidth = max(m.vis.global_.offwidth, self.width)
         m.vis.global_.offheight = max(m.vis.global_.offheight, self.height)
@@ -265,7 +267,7 @@ class Renderer:
         self._opt.sitegroup[:] = 0
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        self._cam.fixedcamid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "realsense")
+        self._cam.fixedcamid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, scene.names[1])
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
         self._rgb = np.empty((self.height, self.width, 3), np.uint8)
         self._z = np.empty((self.height, self.width), np.float32)
@@ -298,18 +300,18 @@ class Renderer:
         depth_sigma_m=DEPTH_SIGMA_M,
         depth: bool = True,
     ) -> Frame:
-        """Render configuration ``q`` (6,). ``key`` (a JAX key or an int) seeds the noise;
+        """Render configuration ``q`` (n,). ``key`` (a JAX key or an int) seeds the noise;
         None renders noise-free."""
         if self._con is None:
             raise RenderError("render: this renderer was closed")
         q = np.asarray(q, np.float64)
-        if q.shape != (6,) or not np.all(np.isfinite(q)):
-            raise ValueError(f"q: a finite (6,) joint vector, got shape {q.shape}")
+        n = self.model.nq
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"q: a finite ({n},) joint vector, got shape {q.shape}")
         for name, v in (("color_sigma", color_sigma), ("depth_sigma_m", depth_sigma_m)):
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}: finite and >= 0, got {v}")
-        self.data.qpos[:] = 0.0
-        self.data.qpos[:6] = q
+        self.data.qpos[:] = q
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
         self._ctx.make_current()
