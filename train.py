@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import os
 import sys
 from pathlib import Path
 
@@ -113,6 +114,19 @@ def parser() -> argparse.ArgumentParser:
         "the base axes (paper text)",
     )
     g.add_argument("--max-steps", type=int, default=10, help="actions per episode (default 10)")
+    g.add_argument(
+        "--cell",
+        default=None,
+        help="a cell file (YAML: arm, camera, target, boxes; docs/cell.md) or a shipped "
+        "cell's name (gen3_lite, ur5e); default: the Gen3 Lite scene. Its episode box and "
+        "step sizes become the run's (explicit --step-t/--step-r-deg win)",
+    )
+    g.add_argument(
+        "--kinematics",
+        choices=("chain", "mjx"),
+        default="chain",
+        help="FK/Jacobian backend: the compiled chain (default) or mjx.kinematics",
+    )
     g.add_argument(
         "--no-step-index",
         action="store_true",
@@ -220,12 +234,30 @@ def config_from_args(args):
     from squeeze_jax.env import EnvConfig
     from squeeze_jax.training import RunConfig
 
+    cell_kw = {}
+    step_t = args.step_t
+    step_r = None if args.step_r_deg is None else float(np.deg2rad(args.step_r_deg))
+    if args.cell is not None:
+        from squeeze_jax.cell import load_cell
+
+        cell = load_cell(args.cell)
+        # Recorded as given (a path relative to where train.py runs), or for a shipped
+        # cell's name, the path of its file relative to here.
+        given = args.cell if Path(args.cell).exists() else os.path.relpath(cell.path)
+        cell_kw = {"cell": given, "ranges": cell.ranges}
+        ref = EnvConfig().obs_ref_rpy_R
+        if np.abs(np.subtract(cell.obs_ref_rpy_R, ref)).max() > 1e-9:
+            cell_kw["obs_ref_rpy_R"] = cell.obs_ref_rpy_R
+        step_t = cell.step_t if step_t is None else step_t
+        step_r = cell.step_r if step_r is None else step_r
     env = EnvConfig(
+        **cell_kw,
+        kinematics=args.kinematics,
         estimator=args.estimator,
         estimator_seed=args.estimator_seed,
         estimator_params=estimator_params(args),
-        step_t=args.step_t,
-        step_r=None if args.step_r_deg is None else float(np.deg2rad(args.step_r_deg)),
+        step_t=step_t,
+        step_r=step_r,
         rotation_mode=args.rotation_mode,
         max_steps=args.max_steps,
         include_step=not args.no_step_index,

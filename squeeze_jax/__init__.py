@@ -12,6 +12,7 @@ pure and works under ``jax.jit`` and ``jax.vmap``::
 
 from squeeze_jax import (
     camera,
+    cell,
     distill,
     estimators,
     evaluation,
@@ -29,6 +30,7 @@ from squeeze_jax import (
     validity,
 )
 from squeeze_jax.calibration import calibrate
+from squeeze_jax.cell import Cell, CellError, load_cell
 from squeeze_jax.env import Env, EnvConfig, EnvState, make_env
 from squeeze_jax.handeye import calibrate_multi, hand_eye
 from squeeze_jax.kinematics import IKResult, fk, fk_marker, fk_mjx, ik, jacobian
@@ -44,6 +46,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "camera",
+    "cell",
     "distill",
     "estimators",
     "evaluation",
@@ -61,6 +64,9 @@ __all__ = [
     "validity",
     "Scene",
     "load_scene",
+    "load_cell",
+    "Cell",
+    "CellError",
     "JOINT_NAMES",
     "Q_HOME",
     "fk",

@@ -85,7 +85,7 @@ class EnvConfig:
     estimator: a family name ("keypoint", "depth", "zero_shot", "marker"), "distilled"
       (a surrogate of an image estimator; ``estimator_params=(("path", DIR),)``), an
       ``estimators.Estimator``, or any function ``estimate(key, scene, q) -> (T, valid)``
-      for one configuration q (6,) (plug in your own estimator).
+      for one configuration q (n,) (plug in your own estimator).
     estimator_seed / estimator_params: passed to ``estimators.make`` for a name.
     step_t / step_r: action step sizes; None takes the estimator family's (paper IV-F2).
     rotation_mode: "euler" adds ±step_r to the commanded rpy (the authors' code);
@@ -109,6 +109,11 @@ class EnvConfig:
       works, so rotation errors count with their lever arm, as they do in εt. "base": the
       single point at the base origin, so the reward's ADD is the hand-eye translation
       error εt of the single-pose calibration itself.
+    cell: a cell file (``sj.load_cell``) whose scene the env runs in; None: the shipped
+      Gen3 Lite scene. ``ranges`` and the step sizes are not taken from it here (train.py
+      copies them into the config, so the config says what ran).
+    kinematics: "chain" (the compiled chain, default) or "mjx" (``mjx.kinematics`` and
+      MJX's Jacobians for every FK, Jacobian and IK step; ``kinematics.with_backend``).
     """
 
     estimator: Any = "depth"
@@ -127,8 +132,12 @@ class EnvConfig:
     obs_ref_rpy_R: tuple = (0.0, _PI, 0.0)
     obs_ref_rpy_C: tuple = (0.0, 0.0, _PI)
     reward_points: str = "end_effector"
+    cell: str | None = None
+    kinematics: str = "chain"
 
     def validate(self) -> None:
+        if self.kinematics not in ("chain", "mjx"):
+            raise ValueError(f"kinematics: 'chain' or 'mjx', got {self.kinematics!r}")
         if self.reward_points not in ("end_effector", "workspace", "base"):
             raise ValueError(
                 f"reward_points: 'end_effector', 'workspace' or 'base', got {self.reward_points!r}"
@@ -158,7 +167,7 @@ class EnvConfig:
 
 @struct.dataclass
 class EnvState:
-    q: jnp.ndarray  # (6,) joints
+    q: jnp.ndarray  # (n,) joints
     pose6_cmd: jnp.ndarray  # (6,) commanded pose6 of E in R (euler mode integrates it)
     T_R_E: jnp.ndarray  # (4, 4) forward kinematics at q
     T_C_E_hat: jnp.ndarray  # (4, 4) the estimate at q
@@ -172,7 +181,7 @@ class EnvState:
 class Move(NamedTuple):
     """Where an action takes the arm, before any image is taken (``env.move``)."""
 
-    q: jnp.ndarray  # (6,) joints after the action (unchanged if refused or a stop)
+    q: jnp.ndarray  # (n,) joints after the action (unchanged if refused or a stop)
     T_R_E: jnp.ndarray  # (4, 4)
     pose6_cmd: jnp.ndarray  # (6,)
     feasible: jnp.ndarray  # () IK converged and the configuration is valid
@@ -185,7 +194,7 @@ class Env:
 
     config: EnvConfig
     scene: Scene
-    estimate: Callable  # (key, scene, q (6,)) -> (T_C_E_hat, valid)
+    estimate: Callable  # (key, scene, q (n,)) -> (T_C_E_hat, valid)
     step_t: float
     step_r: float
     reset: Callable
@@ -267,7 +276,15 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
     """Build the environment for ``config`` (default: depth estimator, paper settings)."""
     cfg = config or EnvConfig()
     cfg.validate()
-    scene = scene if scene is not None else load_scene()
+    if scene is None:
+        if cfg.cell is not None:
+            from squeeze_jax.cell import load_cell
+
+            scene = load_cell(cfg.cell).scene
+        else:
+            scene = load_scene()
+    if cfg.kinematics != scene.kinematics:
+        scene = kinematics.with_backend(scene, cfg.kinematics)
     estimate, st, sr = _resolve_estimator(cfg)
     step_t = float(cfg.step_t if cfg.step_t is not None else st)
     step_r = float(cfg.step_r if cfg.step_r is not None else sr)

@@ -85,6 +85,23 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
+def save_cell(cell_path, out: Path) -> Path:
+    """Copy a cell file into the run folder as ``cell.yaml``, its ``mjcf`` made relative
+    to the folder, so that ``load_policy`` (and eval.py) read the cell the run used."""
+    import yaml
+
+    from squeeze_jax.cell import load_cell
+
+    cell = load_cell(cell_path, check=False)
+    spec = dict(cell.spec)
+    mjcf = (Path(cell.path).parent / spec["mjcf"]).resolve()
+    spec["mjcf"] = os.path.relpath(mjcf, Path(out).resolve())
+    dest = Path(out) / "cell.yaml"
+    head = f"# The cell this run trained in (a copy of {cell_path}, mjcf relative to here).\n"
+    atomic_write_text(dest, head + yaml.safe_dump(spec, sort_keys=False))
+    return dest
+
+
 def config_to_dict(cfg: RunConfig) -> dict:
     env = dataclasses.asdict(cfg.env)
     env["ranges"] = {"low": list(cfg.env.ranges.low), "high": list(cfg.env.ranges.high)}
@@ -218,6 +235,8 @@ def run(
         if not os.access(out, os.W_OK):
             raise PermissionError(f"--out: {out} is not writable")
         atomic_write_text(cfg_path, json.dumps(config_to_dict(cfg), indent=2))
+        if cfg.env.cell is not None:
+            save_cell(cfg.env.cell, out)
         atomic_write_text(log_path, "")
     env, fns, run_chunk = build(cfg)
     t0 = time.perf_counter()
@@ -331,6 +350,10 @@ def load_policy(path) -> Policy:
         cfg = config_from_dict(json.loads(cfg_path.read_text()))
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise ValueError(f"load_policy: {cfg_path} is not a valid run config ({e})") from e
+    if cfg.env.cell is not None and (path / "cell.yaml").exists():
+        cfg = dataclasses.replace(
+            cfg, env=dataclasses.replace(cfg.env, cell=str(path / "cell.yaml"))
+        )
     obs_dim = 13 if cfg.env.include_step else 12
     from squeeze_jax.env import NUM_ACTIONS
 
