@@ -116,9 +116,15 @@ def _joint_frames(scene: Scene, q):
     t = jnp.zeros(batch + (3,), dtype=q.dtype)
     Rs, ts = [R], [t]
     for k in range(scene.n_joints):
-        local = A[k] + s[..., k, None, None] * B[k] + c[..., k, None, None] * C[k]
-        t = t + jnp.einsum("...ij,j->...i", R, tp[k])
-        R = R @ local
+        if scene.joint_types and scene.joint_types[k] == "slide":
+            # Frame k = frame k-1 @ T_parent[k-1] @ Trans(axis q): it moves, it does not turn.
+            t = t + jnp.einsum("...ij,j->...i", R, tp[k])
+            R = R @ A[k]
+            t = t + jnp.einsum("...ij,j->...i", R, scene.joint_axis[k]) * q[..., k, None]
+        else:
+            local = A[k] + s[..., k, None, None] * B[k] + c[..., k, None, None] * C[k]
+            t = t + jnp.einsum("...ij,j->...i", R, tp[k])
+            R = R @ local
         Rs.append(R)
         ts.append(t)
     return jnp.stack(Rs, -3), jnp.stack(ts, -2)
@@ -260,9 +266,13 @@ def _mjx_frames(scene: Scene, d):
     """Chain frames 0..n in R from MJX data: body orientations at the joint anchors."""
     R_RW, t_RW = _T_R_W(scene, d.xpos.dtype)
     bodies = jnp.asarray(scene.chain_bodies[1:])
-    joints = jnp.asarray(scene.mj_model.body_jntadr[np.asarray(scene.chain_bodies[1:])])
-    Rk = jnp.einsum("ij,...kjl->...kil", R_RW, d.xmat[..., bodies, :, :])
-    tk = jnp.einsum("ij,...kj->...ki", R_RW, d.xanchor[..., joints, :]) + t_RW
+    # Each joint's anchor on its body's final pose (after a slide joint's translation; for
+    # a body with several joints, the frame its geoms ride on, as in the chain).
+    p_j = jnp.asarray(scene.mj_model.jnt_pos[np.asarray(scene.chain_joints)], d.xpos.dtype)
+    R_W = d.xmat[..., bodies, :, :]
+    t_W = d.xpos[..., bodies, :] + jnp.einsum("...kij,kj->...ki", R_W, p_j)
+    Rk = jnp.einsum("ij,...kjl->...kil", R_RW, R_W)
+    tk = jnp.einsum("ij,...kj->...ki", R_RW, t_W) + t_RW
     batch = Rk.shape[:-3]
     R0 = jnp.broadcast_to(jnp.eye(3, dtype=Rk.dtype), batch + (1, 3, 3))
     t0 = jnp.zeros(batch + (1, 3), Rk.dtype)
@@ -310,6 +320,9 @@ def _pose_and_jacobian(scene: Scene, q):
     o = ts[..., 1:, :]
     Jv = jnp.cross(z, p[..., None, :] - o)
     J = jnp.concatenate([Jv, z], axis=-1)  # (..., n joints, 6)
+    if scene.joint_types:  # a slide joint moves the tool along its axis and turns nothing
+        slide = jnp.asarray([t == "slide" for t in scene.joint_types])[:, None]
+        J = jnp.where(slide, jnp.concatenate([z, jnp.zeros_like(z)], axis=-1), J)
     return T, jnp.swapaxes(J, -1, -2)
 
 

@@ -14,6 +14,7 @@ Frames (DESIGN §2): R robot base, E tool frame (site ``tool_frame``), C camera 
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 import io
 from pathlib import Path
@@ -88,8 +89,11 @@ class Scene:
     # Kinematics backend: "chain" (the compiled product above) or "mjx" (``mjx.kinematics``
     # and MJX's Jacobians on ``mj_model``; ``kinematics.with_backend``).
     kinematics: str = struct.field(pytree_node=False, default="chain")
-    # Body ids of the chain: the base (0 = world) and the n joint bodies, in order.
+    # Body ids of the chain: the base (0 = world) and each joint's body, in joint order.
     chain_bodies: tuple[int, ...] = struct.field(pytree_node=False, default=())
+    chain_joints: tuple[int, ...] = struct.field(pytree_node=False, default=())  # joint ids
+    # Joint kinds, "hinge" or "slide", where any joint slides; () means all hinges.
+    joint_types: tuple[str, ...] = struct.field(pytree_node=False, default=())
     mj_model: Any = struct.field(pytree_node=False, default=None)
 
     @property
@@ -114,9 +118,14 @@ class Scene:
 def _mjx_model(mj_model):
     import jax
 
+    # The MJX model serves kinematics only (collisions are ours, on the capsules), so its
+    # contacts are switched off: MJX has no collision function for some geom pairs.
+    m = copy.deepcopy(mj_model)
+    m.geom_contype[:] = 0
+    m.geom_conaffinity[:] = 0
     # Concrete arrays even when first asked for under jit (the cache outlives the trace).
     with jax.ensure_compile_time_eval():
-        return put_mjx_model(mj_model)
+        return put_mjx_model(m)
 
 
 def import_mjx():
@@ -350,33 +359,37 @@ def load_scene(
         have = [n for n in names_of(mujoco.mjtObj.mjOBJ_CAMERA, m.ncam) if n]
         raise ValueError(f"camera: no camera named {camera!r} in {path.name} (cameras: {have})")
 
-    # ---- kinematic chain: one segment per hinge body, frames at the joint anchors.
+    # ---- kinematic chain: one segment per joint, frames at the joint anchors.
     bodies = _chain_bodies(m, int(m.site_bodyid[site_id]))
+    chain_joints = []
     for b in bodies:
         for j in range(int(m.body_jntadr[b]), int(m.body_jntadr[b] + m.body_jntnum[b])):
             kind = _JOINT_TYPES.get(int(m.jnt_type[j]), str(m.jnt_type[j]))
-            if kind != "hinge":
+            if kind not in ("hinge", "slide"):
                 raise ValueError(
                     f"path: joint {m.joint(j).name!r} on the chain to {site!r} is a {kind} "
-                    "joint; the chain compiler takes hinge joints only"
+                    "joint; a serial chain of hinge and slide joints is needed"
                 )
-        if m.body_jntnum[b] > 1:
-            names_b = [m.joint(int(m.body_jntadr[b]) + i).name for i in range(m.body_jntnum[b])]
+            chain_joints.append(j)
+    for e in range(m.neq):
+        if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT and (
+            m.eq_obj1id[e] in chain_joints or m.eq_obj2id[e] in chain_joints
+        ):
             raise ValueError(
-                f"path: body {m.body(b).name!r} has {int(m.body_jntnum[b])} joints {names_b}; "
-                "the chain compiler takes one hinge per body"
+                f"path: equality {m.equality(e).name or e!r} couples chain joints; coupled "
+                "joints are not supported (kinematics does not solve constraints)"
             )
-    joint_bodies = [b for b in bodies if m.body_jntnum[b] > 0]
-    if len(joint_bodies) < 6:
+    if len(chain_joints) < 6:
         raise ValueError(
-            f"path: {len(joint_bodies)} hinge joints from the world to {site!r}; a 6-DoF "
+            f"path: {len(chain_joints)} joints from the world to {site!r}; a 6-DoF "
             "tool pose needs at least 6"
         )
-    if m.nq != len(joint_bodies):
+    if m.nq != len(chain_joints) or m.nv != len(chain_joints):
         raise ValueError(
-            f"path: the model has {m.nq} position coordinates but {len(joint_bodies)} chain "
+            f"path: the model has {m.nq} position coordinates but {len(chain_joints)} chain "
             f"joints to {site!r}; joints off the chain are not supported"
         )
+    joint_bodies = [int(m.jnt_bodyid[j]) for j in chain_joints]
     base_body = bodies[0] if m.body_jntnum[bodies[0]] == 0 else 0
     T_W_R = _world_T(m, d, "body", base_body) if base_body else np.eye(4)
     T_R_W = np.linalg.inv(T_W_R)
@@ -384,8 +397,10 @@ def load_scene(
     T_parent, axes, q_low, q_high, frame_world = [], [], [], [], [T_W_R]
     frame_of_body: dict[int, int] = {base_body: 0}
     prev_world = T_W_R
-    for k, b in enumerate(joint_bodies, start=1):
-        j = int(m.body_jntadr[b])
+    types = []
+    for k, (j, b) in enumerate(zip(chain_joints, joint_bodies), start=1):
+        slide = m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE
+        types.append("slide" if slide else "hinge")
         T_W_anchor = _world_T(m, d, "body", b)  # the body at q = 0
         if np.linalg.norm(m.jnt_pos[j]) > 0:
             T_anchor = np.eye(4)
@@ -393,13 +408,15 @@ def load_scene(
             T_W_anchor = T_W_anchor @ T_anchor
         T_parent.append(np.linalg.inv(prev_world) @ T_W_anchor)
         axes.append(m.jnt_axis[j] / np.linalg.norm(m.jnt_axis[j]))
-        q_low.append(m.jnt_range[j, 0] if m.jnt_limited[j] else -np.pi)
-        q_high.append(m.jnt_range[j, 1] if m.jnt_limited[j] else np.pi)
-        frame_of_body[b] = k
+        unlimited = 1.0 if slide else np.pi  # m or rad
+        q_low.append(m.jnt_range[j, 0] if m.jnt_limited[j] else -unlimited)
+        q_high.append(m.jnt_range[j, 1] if m.jnt_limited[j] else unlimited)
+        frame_of_body[b] = k  # a body's geoms ride on the frame of its last joint
         frame_world.append(T_W_anchor)
         prev_world = T_W_anchor
-    names = tuple(m.joint(int(m.body_jntadr[b])).name for b in joint_bodies)
-    n_joints = len(joint_bodies)
+    names = tuple(m.joint(j).name for j in chain_joints)
+    n_joints = len(chain_joints)
+    joint_types = tuple(types) if "slide" in types else ()
 
     if q_home is None:
         key_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
@@ -548,5 +565,7 @@ def load_scene(
         fitted_geoms=tuple(fitted),
         names=(site, camera, target if marker_id >= 0 else site),
         chain_bodies=(int(base_body), *(int(b) for b in joint_bodies)),
+        chain_joints=tuple(int(j) for j in chain_joints),
+        joint_types=joint_types,
         mj_model=m,
     )

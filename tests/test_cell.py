@@ -286,6 +286,62 @@ def test_fitted_geoms_contain_their_shapes(seven):
     assert checked > 0
 
 
+def _rail_variant() -> str:
+    """SEVEN_DOF on a linear rail (a slide joint under the base), with a second hinge in
+    the body of a6: 9 joints, two kinds, one body with two joints."""
+    xml = SEVEN_DOF.replace(
+        '<body name="base" pos="0.05 0.02 0.0" euler="0 0 0.1">',
+        '<body name="carriage" pos="0.05 0.02 0.0"><joint name="rail" type="slide" '
+        'axis="1 0.2 0" range="-0.3 0.4" ref="0.05"/>'
+        '<body name="base" pos="0 0 0.0" euler="0 0 0.1">',
+    )
+    xml = xml.replace(
+        '<joint name="a6" axis="0 0 1" range="-2.1 2.1"/>',
+        '<joint name="a6" axis="0 0 1" range="-2.1 2.1"/>'
+        '<joint name="a6b" axis="1 0 0" pos="0 0.03 0" range="-1 1"/>',
+    )
+    return xml.replace("</worldbody>", "</body></worldbody>")
+
+
+def test_slide_joint_and_two_joints_in_one_body_equal_mujoco_c_on_both_backends(tmp_path):
+    path = tmp_path / "rail.xml"
+    path.write_text(_rail_variant())
+    sc = sj.load_scene(path, camera="cam")
+    assert sc.n_joints == 9 and sc.joint_types[0] == "slide" and sc.joint_names[-2] == "a6b"
+    m = sc.mj_model
+    rng = np.random.default_rng(4)
+    q = rng.uniform(np.asarray(sc.q_low), np.asarray(sc.q_high), (200, 9))
+    ref = _mj_fk(m, sc.joint_names, q)  # the base of this chain is the world
+    ours = np.asarray(jax.jit(lambda q: sj.fk(sc, q))(jnp.asarray(q, jnp.float32)))
+    np.testing.assert_allclose(ours, ref, atol=1e-5)
+    mjx_sc = kinematics.with_backend(sc, "mjx")
+    np.testing.assert_allclose(
+        np.asarray(sj.fk(mjx_sc, jnp.asarray(q[:50], jnp.float32))), ours[:50], atol=1e-5
+    )
+    d = mujoco.MjData(m)
+    jp, jr = np.zeros((3, 9)), np.zeros((3, 9))
+    J = np.asarray(sj.jacobian(sc, jnp.asarray(q[:10], jnp.float32)))
+    J_mjx = np.asarray(sj.jacobian(mjx_sc, jnp.asarray(q[:10], jnp.float32)))
+    for i in range(10):
+        d.qpos[:] = q[i]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, jp, jr, m.site("tool_frame").id)
+        np.testing.assert_allclose(J[i], np.vstack([jp, jr]), atol=1e-5)
+    np.testing.assert_allclose(J_mjx, J, atol=1e-5)
+    # Collision distances against mj_geomDistance (exact shapes only).
+    d_cc, _ = (np.asarray(x) for x in validity.pair_distances(sc, jnp.asarray(q[:50], jnp.float32)))
+    gid = [m.geom(n).id for n in sc.capsule_names]
+    fitted = {m.geom(n).id for n in sc.fitted_geoms}
+    for b in range(50):
+        d.qpos[:] = q[b]
+        mujoco.mj_kinematics(m, d)
+        for p, (i, j) in enumerate(np.asarray(sc.capsule_pairs)):
+            if gid[i] not in fitted and gid[j] not in fitted:
+                ref_d = mujoco.mj_geomDistance(m, d, gid[i], gid[j], 10.0, np.zeros(6))
+                assert abs(d_cc[b, p] - ref_d) < 2e-5
+
+
 def test_refused_chains_name_the_joint(tmp_path):
     ball = SEVEN_DOF.replace(
         '<joint name="a4" axis="0 0 1" range="-2.5 2.5"/>', '<joint name="a4" type="ball"/>'
@@ -294,11 +350,11 @@ def test_refused_chains_name_the_joint(tmp_path):
         '<body name="base" pos="0.05 0.02 0.0" euler="0 0 0.1">',
         '<body name="base" pos="0.05 0.02 0.0"><freejoint name="float"/>',
     )
-    two = SEVEN_DOF.replace(
-        '<joint name="a6" axis="0 0 1" range="-2.1 2.1"/>',
-        '<joint name="a6" axis="0 0 1"/><joint name="a6b" axis="1 0 0"/>',
+    coupled = SEVEN_DOF.replace(
+        "</worldbody>",
+        '</worldbody><equality><joint name="tie" joint1="a6" joint2="a7"/></equality>',
     )
-    for xml, msg in ((ball, "'a4' .* ball"), (free, "'float' .* free"), (two, "2 joints")):
+    for xml, msg in ((ball, "'a4' .* ball"), (free, "'float' .* free"), (coupled, "'tie' couples")):
         p = tmp_path / "bad.xml"
         p.write_text(xml)
         with pytest.raises(ValueError, match=msg):
