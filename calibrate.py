@@ -1,0 +1,219 @@
+"""Calibrate a real cell from recorded data: detections, every solver, consensus, intervals.
+
+    python calibrate.py --manifest recording.yaml --out calib/
+    python calibrate.py --manifest path/to/industrial_calibration_folder --out calib/
+
+``--manifest`` is a manifest file (YAML or JSON, schema in
+``squeeze_jax.recorded.manifest``) or a folder in ros-industrial's ``industrial_calibration``
+layout. The target is found in each image with OpenCV (ArUco / AprilTag markers, ChArUco boards,
+chessboards), every AX=XB solver runs and is refined, samples inconsistent with the rest are
+dropped (with the reason), a bootstrap gives 95 % intervals, and the recommended solver's
+result is written to ``--out``: ``calibration.json``, ``calibration.yaml``,
+``residuals.png``, with the same numbers printed as a table and the
+``static_transform_publisher`` line a ROS user pastes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def parser() -> argparse.ArgumentParser:
+    from squeeze_jax.handeye import HAND_EYE_METHODS
+
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--manifest", required=True, type=Path, help="manifest file or folder")
+    ap.add_argument("--out", required=True, type=Path, help="output folder")
+    ap.add_argument(
+        "--method",
+        choices=HAND_EYE_METHODS,
+        default=None,
+        help="use this solver (default: the one with the smallest residual)",
+    )
+    ap.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples (200)")
+    ap.add_argument(
+        "--consensus-k",
+        type=float,
+        default=4.0,
+        help="drop a sample beyond median + k * 1.4826 MAD of the others (4)",
+    )
+    ap.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    ap.add_argument("--base-frame", default="base_link", help="ROS frame of the robot base")
+    ap.add_argument("--tool-frame", default="tool0", help="ROS frame of the tool")
+    ap.add_argument(
+        "--camera-frame",
+        default="camera_color_optical_frame",
+        help="ROS frame of the camera's optical frame",
+    )
+    return ap
+
+
+def _T_dict(T) -> dict:
+    from scipy.spatial.transform import Rotation
+
+    T = np.asarray(T, np.float64)
+    return {
+        "matrix": T.round(9).tolist(),
+        "t": T[:3, 3].round(9).tolist(),
+        "q": Rotation.from_matrix(T[:3, :3]).as_quat().round(9).tolist(),
+    }
+
+
+def ros_line(T, parent: str, child: str) -> str:
+    """ROS 2 ``static_transform_publisher`` arguments for ``T`` (child in parent)."""
+    d = _T_dict(T)
+    (x, y, z), (qx, qy, qz, qw) = d["t"], d["q"]
+    return (
+        f"ros2 run tf2_ros static_transform_publisher --x {x:.6f} --y {y:.6f} --z {z:.6f} "
+        f"--qx {qx:.6f} --qy {qy:.6f} --qz {qz:.6f} --qw {qw:.6f} "
+        f"--frame-id {parent} --child-frame-id {child}"
+    )
+
+
+def plot_residuals(cal, names_all, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
+    x = np.arange(len(cal.used))
+    axes[0].bar(x, 1e3 * cal.residual_t_m, color="tab:blue")
+    axes[0].set_ylabel("translation [mm]")
+    axes[1].bar(x, np.degrees(cal.residual_r_rad), color="tab:orange")
+    axes[1].set_ylabel("rotation [°]")
+    axes[1].set_xticks(x, cal.used)
+    axes[1].set_xlabel("sample (kept)")
+    dropped = ", ".join(d["sample"] for d in cal.dropped) or "none"
+    axes[0].set_title(f"residuals of {cal.method} + refine; dropped: {dropped}", fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def main(argv=None) -> int:
+    ap = parser()
+    args = ap.parse_args(argv)
+    import yaml
+    from tqdm.auto import tqdm
+
+    from squeeze_jax.recorded import ManifestError, detect, load_manifest
+    from squeeze_jax.recorded.calibrate import CalibrationError, calibrate_recording
+    from squeeze_jax.training import atomic_write_text
+
+    try:
+        m = load_manifest(args.manifest)
+    except ManifestError as e:
+        print(f"calibrate.py: error: {e}", file=sys.stderr)
+        return 2
+    T_R_E, T_C_M, names, failed = [], [], [], []
+    for s in tqdm(m.samples, desc="detect", unit="image", disable=None):
+        if s.T_C_M is not None:
+            T_R_E.append(s.T_R_E), T_C_M.append(s.T_C_M), names.append(s.name)
+            continue
+        d = detect(s.image, m.target, m.K, m.dist)
+        if d.ok:
+            T_R_E.append(s.T_R_E), T_C_M.append(d.T_C_M), names.append(s.name)
+        else:
+            failed.append({"sample": s.name, "reason": d.reason})
+    print(f"target found in {len(names)} of {len(m.samples)} samples")
+    for f in failed:
+        print(f"  not used: sample {f['sample']}: {f['reason']}")
+    if not names:
+        print(
+            f"calibrate.py: error: the {m.target['type']} target was found in none of the "
+            f"{len(m.samples)} images; check target.dictionary, the sizes and the "
+            "intrinsics",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        cal = calibrate_recording(
+            np.array(T_R_E),
+            np.array(T_C_M),
+            setup=m.setup,
+            names=names,
+            method=args.method,
+            consensus_k=args.consensus_k,
+            bootstrap=args.bootstrap,
+            seed=args.seed,
+        )
+    except CalibrationError as e:
+        print(f"calibrate.py: error: {e}", file=sys.stderr)
+        return 2
+
+    fixed, moving = cal.names
+    print(
+        f"\n{'method':12s} {'closed form t (m)':>30s} {'rms mm/deg':>14s} "
+        f"{'refined t (m)':>30s} {'rms mm/deg':>14s}"
+    )
+    for name, v in cal.methods.items():
+        t0, t1 = v["T_fixed"][:3, 3], v["T_fixed_refined"][:3, 3]
+        print(
+            f"{name:12s} {np.array2string(t0, precision=4):>30s} "
+            f"{1e3 * v['rms_t_m']:6.2f}/{np.degrees(v['rms_r_rad']):5.2f}  "
+            f"{np.array2string(t1, precision=4):>30s} "
+            f"{1e3 * v['rms_t_m_refined']:6.2f}/{np.degrees(v['rms_r_rad_refined']):5.2f}"
+        )
+    for d in cal.dropped:
+        print(f"dropped sample {d['sample']}: {d['reason']}")
+    lo_hi = np.array(cal.intervals["t_m"])
+    print(
+        f"\nrecommended: {cal.method} + refine on {len(cal.used)} samples; {fixed} t = "
+        f"{np.array2string(cal.T_fixed[:3, 3], precision=4)} m, 95 % interval per axis "
+        f"{np.array2string(1e3 * (lo_hi[:, 1] - lo_hi[:, 0]), precision=1)} mm wide"
+    )
+    if m.setup == "eye_to_hand":
+        line = ros_line(cal.T_fixed, args.base_frame, args.camera_frame)
+    else:
+        line = ros_line(cal.T_fixed, args.tool_frame, args.camera_frame)
+    print(line)
+
+    out = {
+        "setup": m.setup,
+        "method": cal.method,
+        fixed: _T_dict(cal.T_fixed),
+        moving: _T_dict(cal.T_moving),
+        "intervals": cal.intervals,
+        "residuals": {
+            "samples": cal.used,
+            "t_m": cal.residual_t_m.round(9).tolist(),
+            "r_rad": cal.residual_r_rad.round(9).tolist(),
+        },
+        "samples_used": cal.used,
+        "samples_dropped": cal.dropped,
+        "samples_without_target": failed,
+        "methods": {
+            k: {
+                "T_fixed": _T_dict(v["T_fixed"]),
+                "T_fixed_refined": _T_dict(v["T_fixed_refined"]),
+                "valid": v["valid"],
+                "rms_t_m": v["rms_t_m"],
+                "rms_r_rad": v["rms_r_rad"],
+                "rms_t_m_refined": v["rms_t_m_refined"],
+                "rms_r_rad_refined": v["rms_r_rad_refined"],
+            }
+            for k, v in cal.methods.items()
+        },
+        "ros": line,
+        "manifest": str(args.manifest),
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out / "calibration.json", json.dumps(out, indent=2))
+    atomic_write_text(args.out / "calibration.yaml", yaml.safe_dump(out, sort_keys=False))
+    plot_residuals(cal, names, args.out / "residuals.png")
+    print(f"wrote {args.out}/calibration.json, calibration.yaml and residuals.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

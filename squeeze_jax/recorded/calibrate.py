@@ -1,0 +1,238 @@
+"""Calibrate a real cell from a recording: every solver, consensus, bootstrap intervals.
+
+Eye-to-hand: the camera C is fixed, the target M rides on the tool E, and
+``T_C_M_k = T_C_R @ T_R_E_k @ T_E_M`` (``sj.hand_eye``); the result is ``T_R_C`` (camera
+in base) and ``T_E_M``. Eye-in-hand: the camera rides on the tool and the target is fixed
+in the base; inverting the measurements gives the same form,
+``T_M_C_k = T_M_R @ T_R_E_k @ T_E_C``, so the same solvers return ``T_E_C`` and ``T_R_M``.
+
+``calibrate_recording`` runs every ``sj.handeye.HAND_EYE_METHODS`` solver and
+``sj.handeye.refine`` from each, then a consensus step: it drops, one at a time, the
+sample whose refined residual is largest while that residual is beyond
+``max(k * 1.4826 * MAD, floor)`` of the rest, and records the reason. A bootstrap over the
+kept samples gives percentile intervals of the translation (m) and of the rotation (the
+rotation vector of ``R_hat^T R_b``, rad). The recommendation is the solver whose refined
+result has the smallest residual on the kept samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from squeeze_jax import handeye
+
+__all__ = ["Calibration", "CalibrationError", "calibrate_recording", "residuals", "rotation_spread"]
+
+ROT_SCALE_M = 0.1  # refine: 1 rad of rotation error weighs like 10 cm
+
+
+class CalibrationError(ValueError):
+    """Data that cannot be calibrated; the message says why and what to record."""
+
+
+@dataclasses.dataclass
+class Calibration:
+    setup: str
+    method: str  # the recommended solver (its refined result is T_fixed / T_moving)
+    T_fixed: np.ndarray  # T_R_C (eye-to-hand) or T_E_C (eye-in-hand)
+    T_moving: np.ndarray  # T_E_M (eye-to-hand) or T_R_M (eye-in-hand)
+    methods: dict  # per solver, on all the samples given: closed-form and refined T_fixed,
+    # rms residuals, valid
+    residual_t_m: np.ndarray  # (K,) per kept sample, refined recommended solution
+    residual_r_rad: np.ndarray
+    used: list  # sample names kept
+    dropped: list  # [{"sample": name, "reason": str}]
+    intervals: dict  # {"t_m": [[lo, hi] x3], "r_rad": [[lo, hi] x3], "level": 0.95, "n": B}
+
+    @property
+    def names(self) -> tuple[str, str]:
+        return ("T_R_C", "T_E_M") if self.setup == "eye_to_hand" else ("T_E_C", "T_R_M")
+
+
+def _solve(T_R_E, T_C_M, method):
+    T_C_R, T_E_M, ok = handeye.hand_eye(T_R_E, T_C_M, method=method)
+    T_C_R2, T_E_M2, ok2 = handeye.refine(
+        T_R_E, T_C_M, T_C_R, T_E_M, iters=20, rot_scale=ROT_SCALE_M
+    )
+    return T_C_R, T_E_M, ok, T_C_R2, T_E_M2, ok & ok2
+
+
+_solve_jit = jax.jit(_solve, static_argnames="method")
+
+
+def residuals(T_R_E, T_C_M, T_C_R, T_E_M):
+    """Per sample: translation (m) and rotation (rad) of ``T_C_M`` against its prediction
+    ``T_C_R @ T_R_E @ T_E_M``."""
+    P = T_C_R @ T_R_E @ T_E_M
+    dt = np.linalg.norm(P[:, :3, 3] - T_C_M[:, :3, 3], axis=-1)
+    dR = np.einsum("kji,kjl->kil", P[:, :3, :3], T_C_M[:, :3, :3])
+    return dt, Rotation.from_matrix(dR).magnitude()
+
+
+def rotation_spread(T_R_E) -> float:
+    """Second-largest singular value (rad) of the rotation vectors of all pose pairs'
+    relative motions: near 0 when the tool only turns about one axis (AX = XB then has no
+    unique rotation)."""
+    R = T_R_E[:, :3, :3]
+    i, j = np.triu_indices(len(R), 1)
+    rv = Rotation.from_matrix(np.einsum("kji,kjl->kil", R[i], R[j])).as_rotvec()
+    if len(rv) < 2:
+        return 0.0
+    return float(np.linalg.svd(rv, compute_uv=False)[1] / np.sqrt(len(rv)))
+
+
+def _robust_limit(x, k):
+    """median + k * 1.4826 * MAD: a residual beyond it is inconsistent with the others."""
+    med = np.median(x)
+    return float(med + k * 1.4826 * np.median(np.abs(x - med)))
+
+
+def _cost(dt, dr):
+    return np.sqrt(np.mean(dt**2 + (ROT_SCALE_M * dr) ** 2))
+
+
+def calibrate_recording(
+    T_R_E,
+    T_C_M,
+    *,
+    setup: str = "eye_to_hand",
+    names=None,
+    method: str | None = None,
+    consensus_k: float = 4.0,
+    floor_t_m: float = 0.005,
+    floor_r_rad: float = float(np.deg2rad(0.5)),
+    bootstrap: int = 200,
+    seed: int = 0,
+    min_samples: int = 4,
+) -> Calibration:
+    """Calibrate from ``K`` robot poses ``T_R_E`` (K, 4, 4) and target poses ``T_C_M``.
+
+    ``method``: use this solver instead of the recommended one. Raises a
+    ``CalibrationError`` for fewer than ``min_samples`` samples, poses that do not rotate
+    about two axes, or when no solver gives a valid answer.
+    """
+    T_R_E = np.asarray(T_R_E, np.float64)
+    T_C_M = np.asarray(T_C_M, np.float64)
+    if setup not in ("eye_to_hand", "eye_in_hand"):
+        raise ValueError(f"setup: eye_to_hand or eye_in_hand, got {setup!r}")
+    if method is not None and method not in handeye.HAND_EYE_METHODS:
+        raise ValueError(f"method: one of {handeye.HAND_EYE_METHODS}, got {method!r}")
+    K = len(T_R_E)
+    names = [str(i) for i in range(K)] if names is None else [str(n) for n in names]
+    if K < min_samples:
+        raise CalibrationError(
+            f"{K} usable samples; hand-eye calibration needs at least "
+            f"{min_samples} (better 10-20) with the target found"
+        )
+    spread = rotation_spread(T_R_E)
+    if spread < np.deg2rad(2.0):
+        raise CalibrationError(
+            f"the robot poses rotate about one axis only (second rotation spread "
+            f"{np.degrees(spread):.2f} deg < 2 deg); record poses turned about two "
+            "different axes, by 15-30 deg"
+        )
+    meas = T_C_M if setup == "eye_to_hand" else np.linalg.inv(T_C_M)
+
+    def run_all(keep):
+        out = {}
+        for m in handeye.HAND_EYE_METHODS:
+            T_X, T_Y, ok, T_Xr, T_Yr, okr = (
+                np.asarray(v) for v in _solve_jit(T_R_E[keep], meas[keep], method=m)
+            )
+            dt, dr = residuals(T_R_E[keep], meas[keep], T_Xr, T_Yr)
+            dt0, dr0 = residuals(T_R_E[keep], meas[keep], T_X, T_Y)
+            out[m] = {
+                "T_X": T_X,
+                "T_Y": T_Y,
+                "valid": bool(ok),
+                "T_Xr": T_Xr,
+                "T_Yr": T_Yr,
+                "valid_refined": bool(okr),
+                "cost": _cost(dt, dr) if okr else np.inf,
+                "rms_t_m": float(np.sqrt(np.mean(dt0**2))) if ok else float("nan"),
+                "rms_r_rad": float(np.sqrt(np.mean(dr0**2))) if ok else float("nan"),
+                "rms_t_m_refined": float(np.sqrt(np.mean(dt**2))),
+                "rms_r_rad_refined": float(np.sqrt(np.mean(dr**2))),
+            }
+        return out
+
+    # All solvers on every sample; the consensus rounds re-solve the chosen one only (each
+    # new sample count compiles the solvers again).
+    keep = np.ones(K, bool)
+    dropped = []
+    res_all = run_all(keep)
+    best = method or min(res_all, key=lambda m: res_all[m]["cost"])
+    if not np.isfinite(res_all[best]["cost"]):
+        raise CalibrationError("no solver gave a valid answer on these samples")
+    while True:
+        T_X, T_Y, ok, T_Xr, T_Yr, okr = (
+            np.asarray(v) for v in _solve_jit(T_R_E[keep], meas[keep], method=best)
+        )
+        if not okr:
+            raise CalibrationError(f"{best} gave no valid answer on the kept samples")
+        r = {"T_X": T_X, "T_Y": T_Y, "T_Xr": T_Xr, "T_Yr": T_Yr}
+        dt, dr = residuals(T_R_E[keep], meas[keep], T_Xr, T_Yr)
+        if keep.sum() <= min_samples:
+            break
+        score = np.maximum(dt / floor_t_m, dr / floor_r_rad)
+        worst = int(np.argmax(score))
+        others = np.delete(np.arange(len(dt)), worst)
+        lim_t = max(_robust_limit(dt[others], consensus_k), floor_t_m)
+        lim_r = max(_robust_limit(dr[others], consensus_k), floor_r_rad)
+        if dt[worst] <= lim_t and dr[worst] <= lim_r:
+            break
+        idx = np.flatnonzero(keep)[worst]
+        dropped.append(
+            {
+                "sample": names[idx],
+                "reason": f"residual {1e3 * dt[worst]:.1f} mm / {np.degrees(dr[worst]):.2f} deg "
+                f"beyond the rest's limit {1e3 * lim_t:.1f} mm / {np.degrees(lim_r):.2f} deg",
+            }
+        )
+        keep[idx] = False
+    res = res_all
+
+    # Bootstrap over the kept samples, one vmapped solve of all resamples.
+    kept = np.flatnonzero(keep)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(kept), (bootstrap, len(kept)))
+    A, B = jnp.asarray(T_R_E[kept][idx]), jnp.asarray(meas[kept][idx])
+    *_, T_Xb, _, okb = jax.jit(jax.vmap(lambda a, b: _solve(a, b, best)))(A, B)
+    T_Xb, okb = np.asarray(T_Xb), np.asarray(okb)
+    T_fix = np.linalg.inv(r["T_Xr"]) if setup == "eye_to_hand" else r["T_Yr"]
+    if setup == "eye_to_hand":
+        Fb = np.linalg.inv(T_Xb[okb])
+    else:
+        Fb = np.asarray(jax.jit(jax.vmap(lambda a, b: _solve(a, b, best)[4]))(A, B))[okb]
+    dR = np.einsum("ji,kjl->kil", T_fix[:3, :3], Fb[:, :3, :3])
+    rv = Rotation.from_matrix(dR).as_rotvec()
+    q = lambda x: np.percentile(x, [2.5, 97.5], axis=0).T.tolist()  # noqa: E731
+    intervals = {
+        "t_m": q(Fb[:, :3, 3]),
+        "r_rad": q(rv),
+        "level": 0.95,
+        "n": int(okb.sum()),
+        "of": bootstrap,
+    }
+    T_mov = r["T_Yr"] if setup == "eye_to_hand" else np.linalg.inv(r["T_Xr"])
+    methods = {}  # every solver on all the samples given (before the consensus step)
+    for m, v in res.items():
+        fix_c = np.linalg.inv(v["T_X"]) if setup == "eye_to_hand" else v["T_Y"]
+        fix_r = np.linalg.inv(v["T_Xr"]) if setup == "eye_to_hand" else v["T_Yr"]
+        methods[m] = {
+            "T_fixed": fix_c,
+            "T_fixed_refined": fix_r,
+            "valid": v["valid"],
+            "rms_t_m": v["rms_t_m"],
+            "rms_r_rad": v["rms_r_rad"],
+            "rms_t_m_refined": v["rms_t_m_refined"],
+            "rms_r_rad_refined": v["rms_r_rad_refined"],
+        }
+    return Calibration(
+        setup, best, T_fix, T_mov, methods, dt, dr, [names[i] for i in kept], dropped, intervals
+    )

@@ -1,0 +1,261 @@
+"""Recorded data (squeeze_jax.recorded, calibrate.py) against OpenCV on a real recording.
+
+The recording is ros-industrial's eye-to-hand ChArUco test set, stored as crops that
+detect exactly as the original images (tests/data/charuco_eye_to_hand/README.md).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from scipy.spatial.transform import Rotation
+
+import squeeze_jax as sj
+from squeeze_jax.recorded import ManifestError, detect, from_folder, manifest
+from squeeze_jax.recorded.calibrate import CalibrationError, calibrate_recording
+
+DATA = Path(__file__).resolve().parent / "data" / "charuco_eye_to_hand"
+OPENCV = {
+    "tsai": cv2.CALIB_HAND_EYE_TSAI,
+    "park": cv2.CALIB_HAND_EYE_PARK,
+    "horaud": cv2.CALIB_HAND_EYE_HORAUD,
+    "andreff": cv2.CALIB_HAND_EYE_ANDREFF,
+    "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
+}
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    """The recording rebuilt as full 1600x1200 images in the industrial_calibration layout."""
+    out = tmp_path_factory.mktemp("charuco")
+    crops = yaml.safe_load((DATA / "crops.yaml").read_text())
+    W, H = crops["image_size"]
+    (out / "images").mkdir()
+    for i, c in crops["crops"].items():
+        crop = cv2.imread(str(DATA / "crops" / f"{i}.png"), cv2.IMREAD_GRAYSCALE)
+        img = np.full((H, W), c["fill"], np.uint8)
+        img[c["y"] : c["y"] + crop.shape[0], c["x"] : c["x"] + crop.shape[1]] = crop
+        cv2.imwrite(str(out / "images" / f"{i}.png"), img)
+    shutil.copytree(DATA / "poses", out / "poses")
+    shutil.copy(DATA / "cal_data.yaml", out / "cal_data.yaml")
+    return out
+
+
+@pytest.fixture(scope="module")
+def detections(folder):
+    m = from_folder(folder)
+    return m, [detect(s.image, m.target, m.K, m.dist) for s in m.samples]
+
+
+def test_import_reads_the_board_camera_and_poses(folder):
+    m = from_folder(folder)
+    assert m.setup == "eye_to_hand" and len(m.samples) == 16
+    assert m.target == {
+        "type": "charuco",
+        "dictionary": "DICT_6X6_250",
+        "squares": [5, 7],
+        "square_m": 0.036195,
+        "marker_m": 0.018256,
+    }
+    np.testing.assert_allclose(m.K[0, 0], 1352.02747)
+    # poses/0.yaml: x y z and the quaternion, scalar last.
+    np.testing.assert_allclose(
+        m.samples[0].T_R_E[:3, 3], [0.113074204220918, 0.5892802789268905, 0.652673790716681]
+    )
+    q = Rotation.from_matrix(m.samples[0].T_R_E[:3, :3]).as_quat()
+    q_ref = np.array(
+        [-0.518597252130659, 0.815637690808429, 0.09319502827772819, 0.2389701531981282]
+    )
+    assert min(np.abs(q - q_ref).max(), np.abs(q + q_ref).max()) < 1e-9
+
+
+def test_board_is_found_where_opencv_finds_it(detections):
+    m, dets = detections
+    board = cv2.aruco.CharucoBoard(
+        (5, 7), 0.036195, 0.018256, cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250)
+    )
+    found = []
+    for s, d in zip(m.samples, dets):
+        img = cv2.imread(str(s.image), cv2.IMREAD_GRAYSCALE)
+        cc, ci, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(img)
+        n = 0 if ci is None else len(ci)
+        assert d.ok == (n >= 6), (s.name, n, d.reason)
+        if d.ok:
+            obj, pts = board.matchImagePoints(cc, ci)
+            np.testing.assert_array_equal(d.image_points, pts.reshape(-1, 2))
+            ok, rvec, tvec = cv2.solvePnP(obj, pts, m.K, m.dist, flags=cv2.SOLVEPNP_IPPE)
+            rvec, tvec = cv2.solvePnPRefineLM(obj, pts, m.K, m.dist, rvec, tvec)
+            np.testing.assert_allclose(d.T_C_M[:3, 3], tvec.ravel(), atol=1e-7)
+            assert d.rms_px < 1.1
+            found.append(s.name)
+    assert len(found) == 15 and "2" not in found  # the dataset README: 15 of 16
+
+
+def _opencv_pair(T_R_E, T_C_M, method):
+    T_E_R = np.linalg.inv(T_R_E)  # eye-to-hand: OpenCV takes base -> gripper, gives cam -> base
+    R, t = cv2.calibrateHandEye(
+        T_E_R[:, :3, :3], T_E_R[:, :3, 3], T_C_M[:, :3, :3], T_C_M[:, :3, 3], method=OPENCV[method]
+    )
+    T_C_R, _, ok = sj.hand_eye(T_R_E, T_C_M, method=method)
+    assert bool(ok)
+    T_R_C = np.linalg.inv(np.asarray(T_C_R, np.float64))
+    dr = np.degrees(Rotation.from_matrix(R.T @ T_R_C[:3, :3]).magnitude())
+    return np.linalg.norm(T_R_C[:3, 3] - t.ravel()), dr
+
+
+@pytest.mark.parametrize("method", sorted(set(OPENCV) - {"tsai"}))
+def test_hand_eye_equals_opencv_on_the_same_detections(detections, method):
+    """Within 2 mm and 0.1 deg of cv2.calibrateHandEye, same method, same detections."""
+    m, dets = detections
+    T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
+    T_C_M = np.array([d.T_C_M for d in dets if d.ok])
+    dt, dr = _opencv_pair(T_R_E, T_C_M, method)
+    assert dt < 0.002 and dr < 0.1, (dt, dr)
+
+
+def test_tsai_differs_from_opencv_only_through_pairs_beyond_120_degrees(detections):
+    """On all 15 detections our Tsai is 2.4 mm from OpenCV's. Two pose pairs turn by more
+    than 120 degrees (rotation trace <= 0), where OpenCV's rot2quatMinimal takes the
+    quaternion's sign from its largest-axis branch while our Tsai reads one consistent
+    sign per pair. Leaving out one sample of each such pair, the two agree within the
+    2 mm / 0.1 deg the other methods meet on all samples."""
+    m, dets = detections
+    T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
+    T_C_M = np.array([d.T_C_M for d in dets if d.ok])
+    dt, _ = _opencv_pair(T_R_E, T_C_M, "tsai")
+    assert 0.002 < dt < 0.003, dt  # measured 2.45 mm
+    G = np.linalg.inv(T_R_E)
+    big = [
+        (i, j)
+        for i in range(len(G))
+        for j in range(i + 1, len(G))
+        if np.trace((np.linalg.inv(G[j]) @ G[i])[:3, :3]) <= 0
+        or np.trace((T_C_M[j] @ np.linalg.inv(T_C_M[i]))[:3, :3]) <= 0
+    ]
+    assert len(big) == 2
+    drop = set()
+    for i, j in big:
+        if i not in drop and j not in drop:
+            drop.add(j)
+    keep = [k for k in range(len(G)) if k not in drop]
+    dt, dr = _opencv_pair(T_R_E[keep], T_C_M[keep], "tsai")
+    assert dt < 0.002 and dr < 0.1, (dt, dr)
+
+
+def _simulated(rng, k=20):
+    """A recording: T_C_M = T_C_R T_R_E T_E_M with 0.5 mm / 0.05 deg noise."""
+    T_C_R = np.asarray(sj.se3.from_pose6(np.array([0.3, -0.2, 1.2, 2.0, 0.3, -0.4])), np.float64)
+    T_E_M = np.asarray(sj.se3.from_pose6(np.array([0.02, -0.05, 0.1, 0.3, -0.2, 1.0])), np.float64)
+    p = np.column_stack(
+        [
+            rng.uniform(0.2, 0.5, k),
+            rng.uniform(-0.3, 0.3, k),
+            rng.uniform(0.2, 0.5, k),
+            rng.uniform(-0.5, 0.5, (k, 2)),
+            rng.uniform(-1, 1, k),
+        ]
+    )
+    T_R_E = np.asarray(sj.se3.from_pose6(p), np.float64)
+    T_C_M = T_C_R @ T_R_E @ T_E_M
+    noise = np.asarray(
+        sj.se3.from_pose6(
+            np.column_stack([rng.normal(0, 5e-4, (k, 3)), rng.normal(0, np.deg2rad(0.05), (k, 3))])
+        )
+    )
+    return T_R_E, T_C_M @ noise, np.linalg.inv(T_C_R), T_E_M
+
+
+@pytest.mark.parametrize("bad", ["t", "r"])
+def test_consensus_drops_an_injected_bad_sample(bad):
+    rng = np.random.default_rng(1 if bad == "t" else 2)
+    T_R_E, T_C_M, T_R_C, _ = _simulated(rng)
+    err = np.eye(4)
+    if bad == "t":
+        err[:3, 3] = [0.05, 0, 0]  # 5 cm
+    else:
+        err[:3, :3] = Rotation.from_rotvec([0, np.deg2rad(10), 0]).as_matrix()
+    T_R_E[7] = T_R_E[7] @ err
+    cal = calibrate_recording(T_R_E, T_C_M, bootstrap=50)
+    assert [d["sample"] for d in cal.dropped] == ["7"]
+    assert np.linalg.norm(cal.T_fixed[:3, 3] - T_R_C[:3, 3]) < 0.002
+    lo, hi = np.array(cal.intervals["t_m"]).T
+    assert np.all(hi > lo) and cal.intervals["n"] > 40
+
+
+def test_bad_recordings_are_refused_with_a_reason():
+    rng = np.random.default_rng(3)
+    T_R_E, T_C_M, _, _ = _simulated(rng)
+    with pytest.raises(CalibrationError, match="at least 4"):
+        calibrate_recording(T_R_E[:3], T_C_M[:3])
+    # Poses that turn about one axis only.
+    p = np.zeros((10, 6))
+    p[:, :3] = rng.uniform(0.2, 0.4, (10, 3))
+    p[:, 5] = np.linspace(-1, 1, 10)
+    T_one = np.asarray(sj.se3.from_pose6(p), np.float64)
+    with pytest.raises(CalibrationError, match="one axis"):
+        calibrate_recording(T_one, T_C_M[:10])
+
+
+def _manifest(**over):
+    m = {
+        "setup": "eye_to_hand",
+        "camera": {"fx": 600.0, "fy": 600.0, "cx": 320.0, "cy": 240.0},
+        "target": {"type": "aruco", "dictionary": "DICT_APRILTAG_36h11", "id": 10, "size_m": 0.048},
+        "samples": [
+            {
+                "robot": {"t": [0.3, 0.1, 0.4], "q": [0, 0, 0, 1]},
+                "camera_target": {"t": [0, 0, 1.0], "q": [0, 0, 0, 1]},
+            }
+        ],
+    }
+    m.update(over)
+    return m
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda m: m.pop("camera"), "camera"),
+        (lambda m: m["camera"].pop("fy"), "camera.fy"),
+        (lambda m: m.update(setup="hand_in_eye"), "setup"),
+        (lambda m: m["target"].update(size_m=48), r"target.size_m"),
+        (lambda m: m["target"].update(dictionary="DICT_7X7_9000"), "target.dictionary"),
+        (lambda m: m["samples"][0]["robot"].update(q=[0, 0, 0, 2]), r"samples\[0\].robot.q"),
+        (
+            lambda m: m["samples"][0].update(robot={"matrix": (2 * np.eye(4)).tolist()}),
+            r"samples\[0\].robot.matrix",
+        ),
+        (
+            lambda m: m["samples"][0]["robot"].update(t=[300.0, 100.0, 400.0]),
+            r"samples\[\*\].robot.t",
+        ),
+        (lambda m: m["samples"][0].pop("camera_target"), r"samples\[0\]"),
+    ],
+)
+def test_bad_manifests_name_the_field(edit, field):
+    m = _manifest()
+    edit(m)
+    with pytest.raises(ManifestError, match=f": {field}: "):
+        manifest.parse(m, where="rec.yaml")
+
+
+@pytest.mark.slow
+def test_calibrate_py_end_to_end(folder, tmp_path):
+    import calibrate
+
+    out = tmp_path / "calib"
+    assert calibrate.main(["--manifest", str(folder), "--out", str(out), "--bootstrap", "40"]) == 0
+    res = json.loads((out / "calibration.json").read_text())
+    assert res["setup"] == "eye_to_hand" and res["method"] in sj.handeye.HAND_EYE_METHODS
+    assert [f["sample"] for f in res["samples_without_target"]] == ["2"]
+    t = np.array(res["T_R_C"]["t"])
+    # OpenCV's methods on all 15 detections spread over 6-7 mm around (-0.031, 1.269, 0.279).
+    assert np.linalg.norm(t - [-0.0309, 1.2693, 0.2786]) < 0.02
+    assert res["ros"].startswith("ros2 run tf2_ros static_transform_publisher --x ")
+    assert (out / "calibration.yaml").exists() and (out / "residuals.png").stat().st_size > 0
