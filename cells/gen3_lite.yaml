@@ -1,5 +1,5 @@
 # The paper's cell: a Kinova Gen3 Lite with the eye-to-hand RealSense D435 colour camera
-# and the 20 cm ArUco plate (../shared numbers in docs/scene.md). Every value below equals
+# and the 20 cm ArUco plate (the numbers and their sources are in docs/scene.md). Every value below equals
 # the MJCF's own, so this cell compiles to exactly the scene `sj.load_scene()` gives.
 # Units: metres, radians, pixels. Poses are [x, y, z, rx, ry, rz], R = Rz Ry Rx.
 name: gen3_lite

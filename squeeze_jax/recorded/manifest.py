@@ -16,7 +16,7 @@ paths relative to the manifest. ``load_manifest`` raises a ``ManifestError`` nam
 field for a missing key, a quaternion that is not unit, a matrix that is not a rotation,
 or translations that look like millimetres. ``from_folder`` reads the layout of
 ros-industrial's ``industrial_calibration`` test sets (``cal_data.yaml``, ``poses/i.yaml``
-as ``x y z qx qy qz qw``, ``images/i.png``), as in ``../shared/datasets``.
+as ``x y z qx qy qz qw``, ``images/i.png``), as in ``tests/data/charuco_eye_to_hand``.
 """
 
 from __future__ import annotations
