@@ -77,7 +77,7 @@ def ros_line(T, parent: str, child: str) -> str:
     )
 
 
-def plot_residuals(cal, names_all, path: Path) -> None:
+def plot_residuals(cal, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -210,7 +210,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out / "calibration.json", json.dumps(out, indent=2))
     atomic_write_text(args.out / "calibration.yaml", yaml.safe_dump(out, sort_keys=False))
-    plot_residuals(cal, names, args.out / "residuals.png")
+    plot_residuals(cal, args.out / "residuals.png")
     print(f"wrote {args.out}/calibration.json, calibration.yaml and residuals.png")
     return 0
 

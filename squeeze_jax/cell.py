@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 from pathlib import Path
-from typing import Any
 
 import jax.numpy as jnp
 import mujoco
@@ -29,7 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from squeeze_jax.sampling import PoseRanges
-from squeeze_jax.scene import Scene, load_scene
+from squeeze_jax.scene import Scene, _world_T, base_world_T, load_scene
 
 __all__ = ["Cell", "CellError", "load_cell", "cell_from_dict", "check_cell", "shipped_cells"]
 
@@ -118,13 +116,6 @@ def _box(where, field, v) -> PoseRanges:
     return PoseRanges(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
 
 
-def _T_of(pos, mat) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(mat).reshape(3, 3)
-    T[:3, 3] = pos
-    return T
-
-
 def _set_pose(elem, T: np.ndarray) -> None:
     """Set an MjSpec element's pos and quat (w, x, y, z) from a 4x4 transform."""
     q = np.zeros(4)
@@ -132,14 +123,6 @@ def _set_pose(elem, T: np.ndarray) -> None:
     elem.pos = T[:3, 3].copy()
     elem.quat = q
     elem.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT
-
-
-def _local_T(elem) -> np.ndarray:
-    """An MjSpec element's pose in its parent body, after the compiler resolved it."""
-    q = np.asarray(elem.quat, np.float64)
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, q / np.linalg.norm(q))
-    return _T_of(elem.pos, R)
 
 
 # --------------------------------------------------------------------------- building
@@ -292,7 +275,7 @@ def cell_from_dict(
         )
     from squeeze_jax.scene import camera_numpy
 
-    T_W_R = _base_world(m0, d0, site)
+    T_W_R = base_world_T(m0, site)
     T_C_R0, K0, size0 = camera_numpy(m0, d0, m0.camera(cam_name).id, np.linalg.inv(T_W_R))
     T_R_C0 = np.linalg.inv(T_C_R0)
     mc = ms.camera(cam_name)
@@ -325,9 +308,9 @@ def cell_from_dict(
         t_id = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, tsite)
         e_id = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, site)
         body = int(m0.site_bodyid[t_id])
-        T_W_B = _T_of(d0.xpos[body], d0.xmat[body])
-        T_W_E = _T_of(d0.site_xpos[e_id], d0.site_xmat[e_id])
-        T_B_M0 = np.linalg.inv(T_W_B) @ _T_of(d0.site_xpos[t_id], d0.site_xmat[t_id])
+        T_W_B = _world_T(m0, d0, "body", body)
+        T_W_E = _world_T(m0, d0, "site", e_id)
+        T_B_M0 = np.linalg.inv(T_W_B) @ _world_T(m0, d0, "site", t_id)
         T_B_M = T_B_M0
         if "pose" in target:
             T_B_M = np.linalg.inv(T_W_B) @ T_W_E @ _pose(where, "target.pose", target["pose"])
@@ -349,8 +332,8 @@ def cell_from_dict(
                 gs = ms.geom(m0.geom(g).name) if m0.geom(g).name else None
                 if gs is None:
                     raise _err(where, "target", "the plate's geoms must be named")
-                T_B_g0 = _T_of(d0.geom_xpos[g], d0.geom_xmat[g])
-                T_M_g = np.linalg.inv(T_B_M0) @ np.linalg.inv(T_W_B) @ T_B_g0
+                T_W_g0 = _world_T(m0, d0, "geom", g)
+                T_M_g = np.linalg.inv(T_B_M0) @ np.linalg.inv(T_W_B) @ T_W_g0
                 T_M_g[:2, 3] *= scale
                 _set_pose(gs, T_B_M @ T_M_g)
                 size = np.array(m0.geom_size[g], np.float64)
@@ -389,15 +372,6 @@ def cell_from_dict(
     if check:
         cell = dataclasses.replace(cell, checks=check_cell(cell, where=where))
     return cell
-
-
-def _base_world(m: mujoco.MjModel, d: mujoco.MjData, site: str) -> np.ndarray:
-    """World pose of the robot base R (the chain's first body if it has no joint)."""
-    from squeeze_jax.scene import _chain_bodies
-
-    bodies = _chain_bodies(m, int(m.site_bodyid[m.site(site).id]))
-    b = bodies[0] if m.body_jntnum[bodies[0]] == 0 else 0
-    return _T_of(d.xpos[b], d.xmat[b]) if b else np.eye(4)
 
 
 # --------------------------------------------------------------------------- checks
@@ -463,23 +437,3 @@ def check_cell(
             "are reachable, collision free and in view",
         )
     return out
-
-
-def file_digest(path: str | Path) -> str:
-    """sha256 of a file (recorded beside a run so a changed cell is noticed)."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def describe(cell: Cell) -> dict[str, Any]:
-    """What a report says about the cell."""
-    sc = cell.scene
-    return {
-        "name": cell.name,
-        "path": str(cell.path) if cell.path else None,
-        "joints": list(sc.joint_names),
-        "camera": sc.names[1],
-        "image_size": list(sc.image_size),
-        "marker_side_m": sc.marker_side,
-        "fitted_geoms": list(sc.fitted_geoms),
-        **cell.checks,
-    }

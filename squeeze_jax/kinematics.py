@@ -243,23 +243,12 @@ def _mjx_map(scene: Scene, q, fn, *, com: bool = False):
 
 
 def _T_R_W(scene: Scene, dtype):
-    """The world in the base frame R (the base body's pose at any q: it has no joint)."""
-    b = scene.chain_bodies[0]
-    if b == 0:
-        return jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype)
-    m = scene.mj_model
-    d = _base_data(m)
-    R_W_R = np.asarray(d.xmat[b]).reshape(3, 3)
-    return jnp.asarray(R_W_R.T, dtype), jnp.asarray(-R_W_R.T @ d.xpos[b], dtype)
+    """The world in the base frame R, as (R_R_W, t_R_W)."""
+    from squeeze_jax.scene import base_world_T
 
-
-@functools.lru_cache(maxsize=8)
-def _base_data(m):
-    import mujoco
-
-    d = mujoco.MjData(m)
-    mujoco.mj_kinematics(m, d)
-    return d
+    T_W_R = base_world_T(scene.mj_model, scene.names[0])
+    R_RW = T_W_R[:3, :3].T
+    return jnp.asarray(R_RW, dtype), jnp.asarray(-R_RW @ T_W_R[:3, 3], dtype)
 
 
 def _mjx_frames(scene: Scene, d):

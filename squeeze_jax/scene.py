@@ -168,6 +168,24 @@ def _chain_bodies(m: mujoco.MjModel, body: int) -> list[int]:
     return chain[::-1]
 
 
+def base_body(m: mujoco.MjModel, site: str) -> int:
+    """The robot base R: the first body on the chain to ``site`` if it has no joint, else
+    the world (0)."""
+    bodies = _chain_bodies(m, int(m.site_bodyid[m.site(site).id]))
+    return bodies[0] if m.body_jntnum[bodies[0]] == 0 else 0
+
+
+@functools.lru_cache(maxsize=8)
+def base_world_T(m: mujoco.MjModel, site: str) -> np.ndarray:
+    """T_W_R (4, 4) float64: the base's world pose (it has no joint, so any q gives it)."""
+    b = base_body(m, site)
+    if not b:
+        return np.eye(4)
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    return _world_T(m, d, "body", b)
+
+
 def _filtered(m: mujoco.MjModel, b1: int, b2: int) -> bool:
     """MuJoCo's body-pair filter: same weld body, parent/child welds, explicit excludes."""
     w1, w2 = int(m.body_weldid[b1]), int(m.body_weldid[b2])
@@ -390,12 +408,12 @@ def load_scene(
             f"joints to {site!r}; joints off the chain are not supported"
         )
     joint_bodies = [int(m.jnt_bodyid[j]) for j in chain_joints]
-    base_body = bodies[0] if m.body_jntnum[bodies[0]] == 0 else 0
-    T_W_R = _world_T(m, d, "body", base_body) if base_body else np.eye(4)
+    base = base_body(m, site)
+    T_W_R = _world_T(m, d, "body", base) if base else np.eye(4)
     T_R_W = np.linalg.inv(T_W_R)
 
     T_parent, axes, q_low, q_high, frame_world = [], [], [], [], [T_W_R]
-    frame_of_body: dict[int, int] = {base_body: 0}
+    frame_of_body: dict[int, int] = {base: 0}
     prev_world = T_W_R
     types = []
     for k, (j, b) in enumerate(zip(chain_joints, joint_bodies), start=1):
@@ -564,7 +582,7 @@ def load_scene(
         marker_side=marker_side,
         fitted_geoms=tuple(fitted),
         names=(site, camera, target if marker_id >= 0 else site),
-        chain_bodies=(int(base_body), *(int(b) for b in joint_bodies)),
+        chain_bodies=(int(base), *(int(b) for b in joint_bodies)),
         chain_joints=tuple(int(j) for j in chain_joints),
         joint_types=joint_types,
         mj_model=m,

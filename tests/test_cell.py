@@ -100,7 +100,7 @@ def _mj_site(m, d, name):
     return T
 
 
-def _mj_fk(m, names, qs, site="tool_frame"):
+def _mj_fk(m, qs, site="tool_frame"):
     d = mujoco.MjData(m)
     out = []
     for q in qs:
@@ -163,7 +163,7 @@ def test_cell_fk_equals_mujoco_c_and_mjx(cells, name):
     rng = np.random.default_rng(5)
     q = rng.uniform(np.asarray(sc.q_low), np.asarray(sc.q_high), (200, sc.n_joints))
     T_W_R = _base_T(sc.mj_model, sc)
-    ref = np.linalg.inv(T_W_R) @ _mj_fk(sc.mj_model, sc.joint_names, q)
+    ref = np.linalg.inv(T_W_R) @ _mj_fk(sc.mj_model, q)
     ours = np.asarray(jax.jit(lambda q: sj.fk(sc, q))(jnp.asarray(q, jnp.float32)))
     np.testing.assert_allclose(ours, ref, atol=1e-5)
     mjx_sc = kinematics.with_backend(sc, "mjx")
@@ -196,17 +196,13 @@ def test_ur5e_fk_equals_its_dh_formula(cells):
 def test_ik_reaches_99_percent_of_each_cells_episode_box(cells, name):
     c = cells[name]
     sc = c.scene
-    T = se3_from_pose6(sample_pose6(jax.random.PRNGKey(21), (500,), c.ranges))
+    T = sj.se3.from_pose6(sample_pose6(jax.random.PRNGKey(21), (500,), c.ranges))
     res = jax.jit(lambda T: sj.ik(sc, sc.q_home, T, full_output=True))(T)
     chex.assert_shape(res.q, (500, sc.n_joints))
     assert float(jnp.mean(res.ok)) >= 0.99, float(jnp.mean(res.ok))
     reached = np.asarray(sj.fk(sc, res.q))[np.asarray(res.ok)]
     err = np.linalg.norm(reached[:, :3, 3] - np.asarray(T)[np.asarray(res.ok)][:, :3, 3], axis=-1)
     assert err.max() < 1e-4
-
-
-def se3_from_pose6(p):
-    return sj.se3.from_pose6(p)
 
 
 @pytest.mark.parametrize("name", sorted(CELLS))
@@ -238,7 +234,7 @@ def test_seven_joint_chain_with_offsets_and_ref_equals_mujoco_c(seven):
     rng = np.random.default_rng(2)
     q = rng.uniform(np.asarray(sc.q_low), np.asarray(sc.q_high), (300, 7))
     T_R_W = np.linalg.inv(_base_T(m, sc))
-    ref = T_R_W @ _mj_fk(m, sc.joint_names, q)
+    ref = T_R_W @ _mj_fk(m, q)
     for jit in (False, True):
         f = jax.jit(lambda q: sj.fk(sc, q)) if jit else (lambda q: sj.fk(sc, q))
         ours = np.asarray(f(jnp.asarray(q, jnp.float32)))
@@ -311,7 +307,7 @@ def test_slide_joint_and_two_joints_in_one_body_equal_mujoco_c_on_both_backends(
     m = sc.mj_model
     rng = np.random.default_rng(4)
     q = rng.uniform(np.asarray(sc.q_low), np.asarray(sc.q_high), (200, 9))
-    ref = _mj_fk(m, sc.joint_names, q)  # the base of this chain is the world
+    ref = _mj_fk(m, q)  # the base of this chain is the world
     ours = np.asarray(jax.jit(lambda q: sj.fk(sc, q))(jnp.asarray(q, jnp.float32)))
     np.testing.assert_allclose(ours, ref, atol=1e-5)
     mjx_sc = kinematics.with_backend(sc, "mjx")

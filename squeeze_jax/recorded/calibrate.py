@@ -138,6 +138,13 @@ def calibrate_recording(
         )
     meas = T_C_M if setup == "eye_to_hand" else np.linalg.inv(T_C_M)
 
+    def fixed_moving(T_X, T_Y):
+        """The solver's (X, Y) of T_meas = X T_R_E Y as (T_R_C, T_E_M) for eye-to-hand,
+        (T_E_C, T_R_M) for eye-in-hand (the measurements were inverted)."""
+        if setup == "eye_to_hand":
+            return np.linalg.inv(T_X), T_Y
+        return T_Y, np.linalg.inv(T_X)
+
     def run_all(keep):
         out = {}
         for m in handeye.HAND_EYE_METHODS:
@@ -170,12 +177,11 @@ def calibrate_recording(
     if not np.isfinite(res_all[best]["cost"]):
         raise CalibrationError("no solver gave a valid answer on these samples")
     while True:
-        T_X, T_Y, ok, T_Xr, T_Yr, okr = (
+        *_, T_Xr, T_Yr, okr = (
             np.asarray(v) for v in _solve_jit(T_R_E[keep], meas[keep], method=best)
         )
         if not okr:
             raise CalibrationError(f"{best} gave no valid answer on the kept samples")
-        r = {"T_X": T_X, "T_Y": T_Y, "T_Xr": T_Xr, "T_Yr": T_Yr}
         dt, dr = residuals(T_R_E[keep], meas[keep], T_Xr, T_Yr)
         if keep.sum() <= min_samples:
             break
@@ -195,20 +201,16 @@ def calibrate_recording(
             }
         )
         keep[idx] = False
-    res = res_all
-
     # Bootstrap over the kept samples, one vmapped solve of all resamples.
     kept = np.flatnonzero(keep)
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(kept), (bootstrap, len(kept)))
     A, B = jnp.asarray(T_R_E[kept][idx]), jnp.asarray(meas[kept][idx])
-    *_, T_Xb, _, okb = jax.jit(jax.vmap(lambda a, b: _solve(a, b, best)))(A, B)
-    T_Xb, okb = np.asarray(T_Xb), np.asarray(okb)
-    T_fix = np.linalg.inv(r["T_Xr"]) if setup == "eye_to_hand" else r["T_Yr"]
-    if setup == "eye_to_hand":
-        Fb = np.linalg.inv(T_Xb[okb])
-    else:
-        Fb = np.asarray(jax.jit(jax.vmap(lambda a, b: _solve(a, b, best)[4]))(A, B))[okb]
+    *_, T_Xb, T_Yb, okb = (
+        np.asarray(v) for v in jax.jit(jax.vmap(lambda a, b: _solve(a, b, best)))(A, B)
+    )
+    T_fix, T_mov = fixed_moving(T_Xr, T_Yr)
+    Fb = fixed_moving(T_Xb[okb], T_Yb[okb])[0]
     dR = np.einsum("ji,kjl->kil", T_fix[:3, :3], Fb[:, :3, :3])
     rv = Rotation.from_matrix(dR).as_rotvec()
     q = lambda x: np.percentile(x, [2.5, 97.5], axis=0).T.tolist()  # noqa: E731
@@ -219,11 +221,10 @@ def calibrate_recording(
         "n": int(okb.sum()),
         "of": bootstrap,
     }
-    T_mov = r["T_Yr"] if setup == "eye_to_hand" else np.linalg.inv(r["T_Xr"])
     methods = {}  # every solver on all the samples given (before the consensus step)
-    for m, v in res.items():
-        fix_c = np.linalg.inv(v["T_X"]) if setup == "eye_to_hand" else v["T_Y"]
-        fix_r = np.linalg.inv(v["T_Xr"]) if setup == "eye_to_hand" else v["T_Yr"]
+    for m, v in res_all.items():
+        fix_c = fixed_moving(v["T_X"], v["T_Y"])[0]
+        fix_r = fixed_moving(v["T_Xr"], v["T_Yr"])[0]
         methods[m] = {
             "T_fixed": fix_c,
             "T_fixed_refined": fix_r,
