@@ -470,17 +470,19 @@ def test_load_cell_by_name_and_missing_file():
 
 @pytest.mark.slow
 def test_mjx_env_equals_the_chain_on_1000_states_and_actions():
-    """EnvConfig(kinematics="mjx") gives the same reset and step (same keys) on Gen3 Lite."""
+    """EnvConfig(kinematics="mjx") gives the same reset and step (same keys) on Gen3 Lite:
+    step on 1000 states and actions, reset on the first 200 of their keys (MJX's reset,
+    30 IK iterations on the whole batch, is the slowest call of the suite on a CPU)."""
     from squeeze_jax.env import EnvConfig, make_env
 
-    n = 1000
+    n, n_reset = 1000, 200
     e_chain = make_env(EnvConfig())
     e_mjx = make_env(EnvConfig(kinematics="mjx"))
     assert e_mjx.scene.kinematics == "mjx"
     keys = jax.random.split(jax.random.PRNGKey(7), n)
     s1, o1 = jax.jit(jax.vmap(e_chain.reset))(keys)
-    s2, o2 = jax.jit(jax.vmap(e_mjx.reset))(keys)
-    np.testing.assert_allclose(np.asarray(o2), np.asarray(o1), atol=1e-5)
+    s2, o2 = jax.jit(jax.vmap(e_mjx.reset))(keys[:n_reset])
+    np.testing.assert_allclose(np.asarray(o2), np.asarray(o1)[:n_reset], atol=1e-5)
     acts = jax.random.randint(jax.random.PRNGKey(8), (n,), 0, 13)
     k = jax.random.split(jax.random.PRNGKey(9), n)
     a = jax.jit(jax.vmap(e_chain.step))(k, s1, acts)
