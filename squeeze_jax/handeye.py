@@ -50,6 +50,10 @@ noise-free data a valid answer is right to about sqrt(eps) (f32 3.5e-4, f64 1.5e
   top singular value of its Kronecker sum.
 
 Quaternion signs are canonicalised (w >= 0) so sign flips of the input do not matter.
+Tsai, Horaud and Daniilidis then read each pair's marker-motion sign against a first,
+sign-free estimate of R_X (andreff), so noise cannot flip one pair near 180 degrees
+against the rest (``_pair_signs``; ``tests/test_hand_eye.py`` has the recordings where
+that put an answer flagged valid 35-39 mm off).
 """
 
 from __future__ import annotations
@@ -299,8 +303,9 @@ def _rot_from_mrp2(P):
 # with ``ok`` its own conditioning test (True where it has none).
 
 
-def _tsai(RA, tA, RB, tB, w):
+def _tsai(RA, tA, RB, tB, w, sb=None):
     qa, qb = se3._matrix_to_quat(RA), se3._matrix_to_quat(RB)
+    qb = qb if sb is None else qb * sb[:, None]
     Pg, Pc = 2 * qa[:, 1:], 2 * qb[:, 1:]
     w = w[:, None]  # weighting the vectors (not the 3x3 blocks) is cheaper and as exact
     S = se3._hat((Pg + Pc) * w)
@@ -322,8 +327,9 @@ def _park(RA, tA, RB, tB, w):
     return RX, _translation_ls(RA, tA, tB, RX), jnp.array(True)
 
 
-def _horaud(RA, tA, RB, tB, w):
+def _horaud(RA, tA, RB, tB, w, sb=None):
     qa, qb = se3._matrix_to_quat(RA), se3._matrix_to_quat(RB)
+    qb = qb if sb is None else qb * sb[:, None]
     D = _quat_mul_L(qa * w[:, None]) - _quat_mul_R(qb * w[:, None])  # linear in (qa, qb)
     S = _gram(D)
     _, V = jnp.linalg.eigh(S)
@@ -373,11 +379,13 @@ def _dual_quat(R, t):
     return q, qd
 
 
-def _daniilidis(RA, tA, RB, tB, w):
+def _daniilidis(RA, tA, RB, tB, w, sb=None):
     # Daniilidis Eq. 31 (as OpenCV): per pair the 6 vector rows
     # [a - b, [a + b]x, 0, 0; a' - b', [a' + b']x, a - b, [a + b]x] (q, q') = 0.
     a, ad = _dual_quat(RA, tA)
     b, bd = _dual_quat(RB, tB)
+    if sb is not None:
+        b, bd = b * sb[:, None], bd * sb[:, None]
 
     def block(p, q):
         return jnp.concatenate([(p - q)[..., 1:, None], se3._hat(p[..., 1:] + q[..., 1:])], -1)
@@ -419,6 +427,23 @@ _AXXB = {
     "andreff": _andreff,
     "daniilidis": _daniilidis,
 }
+# The quaternion methods need q_A = q_X q_B conj(q_X) with one sign per pair. Each pair's
+# quaternions come canonicalised (w >= 0) on their own, which is that sign except near 180
+# degrees, where w ~ 0 and measurement noise can flip w_B against w_A: one flipped pair
+# corrupts its equations, and was measured to put Tsai's and Daniilidis' answer (OpenCV's
+# Daniilidis too) 5-6 cm off on recordings with 0.5 mm / 0.05 deg noise. The sign of q_B is
+# therefore read against a first estimate of R_X from a method that reads no sign (andreff):
+# flipped where v_A . (R_X0 v_B) < 0 for a pair turning by more than 90 degrees.
+_QUAT_SIGN = ("tsai", "horaud", "daniilidis")
+
+
+def _pair_signs(RA, tA, RB, tB):
+    """(P,) +-1: the sign that makes each pair's q_B consistent with its q_A."""
+    RX0 = _andreff(RA, tA, RB, tB)[0]
+    qa, qb = se3._matrix_to_quat(RA), se3._matrix_to_quat(RB)
+    dot = jnp.einsum("pa,ab,pb->p", qa[:, 1:], RX0, qb[:, 1:])
+    wide = jnp.minimum(jnp.abs(qa[:, 0]), jnp.abs(qb[:, 0])) < np.sqrt(0.5)
+    return jnp.where(wide & (dot < 0), -1.0, 1.0).astype(RA.dtype)
 
 
 # --------------------------------------------------------------------------- #
@@ -557,7 +582,10 @@ def _hand_eye_single(T_R_E, T_C_M, method, raw=False):
     if method in _AXXB:
         RA, tA = _rel(T_R_E)
         RB, tB = _rel(T_C_M)
-        RX, tX, ok_m = _AXXB[method](RA, tA, RB, tB, w)
+        if method in _QUAT_SIGN:
+            RX, tX, ok_m = _AXXB[method](RA, tA, RB, tB, w, _pair_signs(RA, tA, RB, tB))
+        else:
+            RX, tX, ok_m = _AXXB[method](RA, tA, RB, tB, w)
         T_R_C = se3._make(RX, tX)
         T_C_R = se3._inverse(T_R_C)
         T_E_M = _chordal_mean(_rigid_mm(_rigid_mm(se3._inverse(T_R_E), T_R_C), T_C_M))

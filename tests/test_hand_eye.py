@@ -23,6 +23,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from squeeze_jax import handeye as he
+from squeeze_jax import se3
 
 METHODS = he.HAND_EYE_METHODS
 CV_HE = {
@@ -544,3 +545,45 @@ def test_calibrate_multi_invalid(multi):
         he.calibrate_multi(T_C_E, T_R_E, P)
     with pytest.raises(ValueError, match="weights"):
         he.calibrate_multi(T_R_E, T_R_E, P, -w)
+
+
+def test_pair_sign_near_180_degrees_under_noise():
+    """Recordings whose pose pairs turn by nearly 180 degrees: measurement noise flips the
+    canonical quaternion sign of the marker motion against the hand motion on some pairs.
+    Tsai, Horaud and Daniilidis read q_B's sign against a sign-free first estimate, so
+    each valid answer stays within 3 mm of the truth (measured max 1.7 mm). Without that,
+    on these 100 recordings (12 random orientations each, 0.5 mm / 0.05 deg noise, 7 pairs
+    within 0.1 deg of 180 deg) Tsai was 35 mm and Daniilidis 39 mm off on one of them with
+    valid=True; OpenCV's Daniilidis is 43 mm off on two."""
+    rng = np.random.default_rng(0)
+    k, n = 12, 100
+    T_C_R = np.asarray(se3.from_pose6(np.array([0.3, -0.2, 1.2, 2.0, 0.3, -0.4])), np.float64)
+    T_E_M = np.asarray(se3.from_pose6(np.array([0.02, -0.05, 0.1, 0.3, -0.2, 1.0])), np.float64)
+    T_R_E = np.tile(np.eye(4), (n, k, 1, 1))
+    for i in range(n):
+        T_R_E[i, :, :3, :3] = Rotation.random(k, random_state=rng.integers(1e9)).as_matrix()
+        T_R_E[i, :, :3, 3] = rng.uniform(-0.3, 0.5, (k, 3))
+    noise = np.tile(np.eye(4), (n, k, 1, 1))
+    noise[..., :3, :3] = (
+        Rotation.from_rotvec(rng.normal(0, np.deg2rad(0.05), (n * k, 3)))
+        .as_matrix()
+        .reshape(n, k, 3, 3)
+    )
+    noise[..., :3, 3] = rng.normal(0, 5e-4, (n, k, 3))
+    T_C_M = T_C_R @ T_R_E @ T_E_M @ noise
+    # The set holds pairs within 0.1 deg of 180 deg, where the noise can flip the sign.
+    near = 0
+    for i in range(n):
+        R = T_R_E[i, :, :3, :3]
+        for a in range(k - 1):
+            ang = Rotation.from_matrix(R[a + 1 :] @ R[a].T).magnitude()
+            near += int(np.sum(ang > np.pi - np.deg2rad(0.1)))
+    assert near >= 1
+    t_true = np.linalg.inv(T_C_R)[:3, 3]
+    for method in ("tsai", "horaud", "daniilidis"):
+        T, _, ok = he.hand_eye(T_R_E, T_C_M, method=method)
+        T_R_C = np.linalg.inv(np.asarray(T, np.float64))
+        err = np.linalg.norm(T_R_C[:, :3, 3] - t_true, axis=-1)
+        ok = np.asarray(ok)
+        assert ok.mean() > 0.95, (method, ok.mean())
+        assert err[ok].max() < 0.003, (method, np.sort(err[ok])[-3:])
