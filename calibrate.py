@@ -2,11 +2,13 @@
 
     python calibrate.py --manifest recording.yaml --out calib/
     python calibrate.py --manifest path/to/industrial_calibration_folder --out calib/
+    python calibrate.py --manifest ~/.ros2/easy_handeye2/calibrations/NAME.samples --out calib/
 
 ``--manifest`` is a manifest file (YAML or JSON, schema in
-``squeeze_jax.recorded.manifest``) or a folder in ros-industrial's ``industrial_calibration``
-layout. The target is found in each image with OpenCV (ArUco / AprilTag markers, ChArUco boards,
-chessboards), every AX=XB solver runs and is refined, samples inconsistent with the rest are
+``squeeze_jax.recorded.manifest``), a folder in ros-industrial's ``industrial_calibration``
+layout, or easy_handeye2's saved ``.samples`` (``--setup`` if its calibration_type is
+empty). The target is found in each image with OpenCV (ArUco / AprilTag markers, ChArUco
+boards, chessboards), every AX=XB solver runs and is refined, samples inconsistent with the rest are
 dropped (with the reason), a bootstrap gives 95 % intervals, and the recommended solver's
 result is written to ``--out``: ``calibration.json``, ``calibration.yaml``,
 ``residuals.png``, with the same numbers printed as a table and the
@@ -31,6 +33,12 @@ def parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--manifest", required=True, type=Path, help="manifest file or folder")
     ap.add_argument("--out", required=True, type=Path, help="output folder")
+    ap.add_argument(
+        "--setup",
+        choices=("eye_to_hand", "eye_in_hand"),
+        default=None,
+        help="for an easy_handeye2 .samples file whose calibration_type is empty",
+    )
     ap.add_argument(
         "--method",
         choices=HAND_EYE_METHODS,
@@ -106,12 +114,17 @@ def main(argv=None) -> int:
     import yaml
     from tqdm.auto import tqdm
 
-    from squeeze_jax.recorded import ManifestError, detect, load_manifest
+    from squeeze_jax.recorded import ManifestError, detect, from_easy_handeye, load_manifest
     from squeeze_jax.recorded.calibrate import CalibrationError, calibrate_recording
     from squeeze_jax.training import atomic_write_text
 
     try:
-        m = load_manifest(args.manifest)
+        if args.manifest.suffix == ".samples":
+            m = from_easy_handeye(args.manifest, setup=args.setup)
+        else:
+            if args.setup is not None:
+                ap.error("--setup is only for an easy_handeye2 .samples file")
+            m = load_manifest(args.manifest)
     except ManifestError as e:
         print(f"calibrate.py: error: {e}", file=sys.stderr)
         return 2

@@ -17,7 +17,14 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 import squeeze_jax as sj
-from squeeze_jax.recorded import ManifestError, detect, from_folder, manifest
+from squeeze_jax.recorded import (
+    ManifestError,
+    detect,
+    from_easy_handeye,
+    from_folder,
+    load_manifest,
+    manifest,
+)
 from squeeze_jax.recorded.calibrate import CalibrationError, calibrate_recording
 
 DATA = Path(__file__).resolve().parent / "data" / "charuco_eye_to_hand"
@@ -116,6 +123,30 @@ def test_hand_eye_equals_opencv_on_the_same_detections(detections, method):
     T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
     T_C_M = np.array([d.T_C_M for d in dets if d.ok])
     dt, dr = _opencv_pair(T_R_E, T_C_M, method)
+    assert dt < 0.002 and dr < 0.1, (dt, dr)
+
+
+@pytest.mark.parametrize(
+    "method, flag",
+    [("shah", cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH), ("li", cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI)],
+)
+def test_robot_world_equals_opencv_on_the_same_detections(detections, method, flag):
+    """The two robot-world solvers (A_k Y = Z B_k) against cv2.calibrateRobotWorldHandEye:
+    within 2 mm and 0.1 deg on the same detections."""
+    m, dets = detections
+    T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
+    T_C_M = np.array([d.T_C_M for d in dets if d.ok])
+    R1, t1, R2, t2 = cv2.calibrateRobotWorldHandEye(
+        list(T_C_M[:, :3, :3]), list(T_C_M[:, :3, 3:]), list(T_R_E[:, :3, :3]),
+        list(T_R_E[:, :3, 3:]), method=flag,
+    )  # fmt: skip
+    T_C_R_cv = np.eye(4)
+    T_C_R_cv[:3, :3], T_C_R_cv[:3, 3] = R2, t2.ravel()
+    T_C_R, _, ok = sj.hand_eye(T_R_E, T_C_M, method=method)
+    assert bool(ok)
+    A, B = np.linalg.inv(np.asarray(T_C_R, np.float64)), np.linalg.inv(T_C_R_cv)
+    dr = np.degrees(Rotation.from_matrix(A[:3, :3].T @ B[:3, :3]).magnitude())
+    dt = np.linalg.norm(A[:3, 3] - B[:3, 3])
     assert dt < 0.002 and dr < 0.1, (dt, dr)
 
 
@@ -221,7 +252,14 @@ def _manifest(**over):
 @pytest.mark.parametrize(
     "edit, field",
     [
-        (lambda m: m.pop("camera"), "camera"),
+        (
+            lambda m: (
+                m.pop("camera"),
+                m["samples"][0].pop("camera_target"),
+                m["samples"][0].update(image="0.png"),
+            ),
+            "camera",
+        ),
         (lambda m: m["camera"].pop("fy"), "camera.fy"),
         (lambda m: m.update(setup="hand_in_eye"), "setup"),
         (lambda m: m["target"].update(size_m=48), r"target.size_m"),
@@ -243,6 +281,68 @@ def test_bad_manifests_name_the_field(edit, field):
     edit(m)
     with pytest.raises(ManifestError, match=f": {field}: "):
         manifest.parse(m, where="rec.yaml")
+
+
+def _tf_dict(T):
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    t = T[:3, 3]
+    return {
+        "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
+        "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)},
+    }
+
+
+@pytest.mark.parametrize("setup", ["eye_to_hand", "eye_in_hand"])
+def test_easy_handeye_samples_import_in_its_frame_conventions(setup, tmp_path):
+    """An easy_handeye2 ``.samples`` file written the way its sampler looks tf up (robot:
+    base -> tool for eye-in-hand, tool -> base for eye-on-base; tracking: camera -> marker).
+    The import recovers T_R_E exactly, and calibrating it gives the truth and what
+    easy_handeye itself computes (cv2.calibrateHandEye on the file as it stands)."""
+    rng = np.random.default_rng(5)
+    T_R_E, T_C_M, T_fixed, T_moving = _simulated(rng, k=12)
+    if setup == "eye_in_hand":  # camera on the tool (T_E_C = T_fixed), target in the base
+        T_E_C, T_R_M = T_fixed, T_moving
+        T_C_M = np.linalg.inv(T_E_C) @ np.linalg.inv(T_R_E) @ T_R_M
+    robot = T_R_E if setup == "eye_in_hand" else np.linalg.inv(T_R_E)
+    kind = {"eye_to_hand": "eye_on_base", "eye_in_hand": "eye_in_hand"}[setup]
+    doc = {
+        "parameters": {"name": "demo", "calibration_type": kind},
+        "samples": [{"robot": _tf_dict(a), "tracking": _tf_dict(b)} for a, b in zip(robot, T_C_M)],
+    }
+    path = tmp_path / "demo.samples"
+    path.write_text(yaml.safe_dump(doc))
+    m = load_manifest(path)
+    assert m.setup == setup and m.K is None and len(m.samples) == 12
+    np.testing.assert_allclose(np.array([s.T_R_E for s in m.samples]), T_R_E, atol=1e-6)
+    np.testing.assert_allclose(np.array([s.T_C_M for s in m.samples]), T_C_M, atol=1e-6)
+    cal = calibrate_recording(
+        np.array([s.T_R_E for s in m.samples]),
+        np.array([s.T_C_M for s in m.samples]),
+        setup=setup,
+        method="park",
+        bootstrap=20,
+    )
+    assert np.linalg.norm(cal.T_fixed[:3, 3] - T_fixed[:3, 3]) < 0.002
+    # easy_handeye's own computation: the file's transforms straight into OpenCV.
+    R, t = cv2.calibrateHandEye(
+        robot[:, :3, :3],
+        robot[:, :3, 3],
+        T_C_M[:, :3, :3],
+        T_C_M[:, :3, 3],
+        method=cv2.CALIB_HAND_EYE_PARK,
+    )
+    assert np.linalg.norm(t.ravel() - T_fixed[:3, 3]) < 0.002
+    assert np.degrees(Rotation.from_matrix(R.T @ T_fixed[:3, :3]).magnitude()) < 0.1
+    # An empty calibration_type needs the setup from the caller.
+    doc["parameters"]["calibration_type"] = ""
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ManifestError, match="calibration_type: empty"):
+        from_easy_handeye(path)
+    assert from_easy_handeye(path, setup=setup).setup == setup
+    with pytest.raises(ManifestError, match="robot: need translation"):
+        doc["samples"][3]["robot"].pop("rotation")
+        path.write_text(yaml.safe_dump(doc))
+        from_easy_handeye(path, setup=setup)
 
 
 @pytest.mark.slow

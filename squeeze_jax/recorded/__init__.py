@@ -10,6 +10,7 @@ from squeeze_jax.recorded.manifest import (
     Manifest,
     ManifestError,
     Sample,
+    from_easy_handeye,
     from_folder,
     load_manifest,
 )
@@ -20,6 +21,7 @@ __all__ = [
     "ManifestError",
     "Sample",
     "from_folder",
+    "from_easy_handeye",
     "load_manifest",
     "Detection",
     "detect",

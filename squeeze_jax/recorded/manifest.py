@@ -17,6 +17,9 @@ field for a missing key, a quaternion that is not unit, a matrix that is not a r
 or translations that look like millimetres. ``from_folder`` reads the layout of
 ros-industrial's ``industrial_calibration`` test sets (``cal_data.yaml``, ``poses/i.yaml``
 as ``x y z qx qy qz qw``, ``images/i.png``), as in ``tests/data/charuco_eye_to_hand``.
+``from_easy_handeye`` reads easy_handeye2's saved samples (``NAME.samples``: the robot and
+tracking transforms of each sample, as tf looked them up). A manifest whose samples all
+give ``camera_target`` needs no ``camera`` or ``target``.
 """
 
 from __future__ import annotations
@@ -28,7 +31,15 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["Manifest", "Sample", "ManifestError", "load_manifest", "from_folder", "parse"]
+__all__ = [
+    "Manifest",
+    "Sample",
+    "ManifestError",
+    "load_manifest",
+    "from_folder",
+    "from_easy_handeye",
+    "parse",
+]
 
 SETUPS = ("eye_to_hand", "eye_in_hand")
 TARGET_TYPES = ("aruco", "charuco", "chessboard")
@@ -50,7 +61,7 @@ class Sample:
 @dataclasses.dataclass(frozen=True)
 class Manifest:
     setup: str
-    K: np.ndarray  # (3, 3)
+    K: np.ndarray | None  # (3, 3); None if every sample gives camera_target
     dist: np.ndarray  # (5,) OpenCV k1 k2 p1 p2 k3 (zeros if none)
     target: dict
     samples: tuple[Sample, ...]
@@ -162,16 +173,20 @@ def parse(data: dict, *, base_dir: str | Path = ".", where: str = "manifest") ->
     """A ``Manifest`` from parsed YAML/JSON (``base_dir`` for relative image paths)."""
     if not isinstance(data, dict):
         raise ManifestError(f"{where}: a mapping with setup, camera, target and samples")
-    for k in ("setup", "camera", "target", "samples"):
+    for k in ("setup", "samples"):
         if k not in data:
             raise _err(where, k, "missing (required: setup, camera, target, samples)")
     if data["setup"] not in SETUPS:
         raise _err(where, "setup", f"one of {SETUPS}, got {data['setup']!r}")
-    K, dist = _camera(where, data["camera"])
-    target = _target(where, data["target"])
     raw = data["samples"]
     if not isinstance(raw, list) or not raw:
         raise _err(where, "samples", "a non-empty list")
+    measured = all(isinstance(s, dict) and "camera_target" in s for s in raw)
+    for k in ("camera", "target"):
+        if k not in data and not measured:
+            raise _err(where, k, "missing (required unless every sample gives camera_target)")
+    K, dist = _camera(where, data["camera"]) if "camera" in data else (None, np.zeros(5))
+    target = _target(where, data["target"]) if "target" in data else {}
     samples = []
     for i, s in enumerate(raw):
         f = f"samples[{i}]"
@@ -206,6 +221,8 @@ def load_manifest(path) -> Manifest:
     p = Path(path)
     if p.is_dir():
         return from_folder(p)
+    if p.suffix == ".samples":
+        return from_easy_handeye(p)
     if not p.exists():
         raise ManifestError(f"{p}: no such manifest")
     try:
@@ -271,3 +288,82 @@ def _ic_dictionary(v) -> str:
         if name.startswith("DICT_") and getattr(cv2.aruco, name) == v:
             return name
     raise ManifestError(f"target_finder.dictionary: unknown OpenCV dictionary {v!r}")
+
+
+# easy_handeye's calibration types, as its parameters name them
+_EASY_HANDEYE_SETUPS = {"eye_on_base": "eye_to_hand", "eye_in_hand": "eye_in_hand"}
+
+
+def _tf(where, field, v) -> dict:
+    """``{translation: {x, y, z}, rotation: {x, y, z, w}}`` as our ``{t, q}``."""
+    try:
+        tr, rot = v["translation"], v["rotation"]
+        return {
+            "t": [tr["x"], tr["y"], tr["z"]],
+            "q": [rot["x"], rot["y"], rot["z"], rot["w"]],
+        }
+    except (KeyError, TypeError) as e:
+        raise _err(
+            where, field, f"need translation {{x, y, z}} and rotation {{x, y, z, w}} ({e})"
+        ) from None
+
+
+def from_easy_handeye(path, *, setup: str | None = None) -> Manifest:
+    """Import easy_handeye2's saved samples (``~/.ros2/easy_handeye2/calibrations/NAME.samples``).
+
+    Each sample holds ``robot`` and ``tracking`` transforms as tf looked them up:
+    ``tracking`` is the marker in the tracking (camera) frame, T_C_M; ``robot`` is the tool
+    in the base, T_R_E, for ``eye_in_hand`` but the base in the tool, T_E_R, for
+    ``eye_on_base`` (easy_handeye inverts it there to reuse an eye-in-hand solver), so it is
+    inverted back. ``setup`` ("eye_to_hand" / "eye_in_hand") is read from
+    ``parameters.calibration_type`` when the file names it; otherwise it must be given.
+    """
+    import yaml
+
+    p = Path(path)
+    if not p.exists():
+        raise ManifestError(f"{p}: no such samples file")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise ManifestError(f"{p}: not valid YAML ({e})") from e
+    where = str(p)
+    if not isinstance(data, dict) or not isinstance(data.get("samples"), list):
+        raise _err(where, "samples", "missing (not an easy_handeye2 samples file)")
+    kind = (data.get("parameters") or {}).get("calibration_type") or ""
+    if kind:
+        if kind not in _EASY_HANDEYE_SETUPS:
+            raise _err(
+                where,
+                "parameters.calibration_type",
+                f"eye_on_base or eye_in_hand, got {kind!r}",
+            )
+        from_file = _EASY_HANDEYE_SETUPS[kind]
+        if setup is not None and setup != from_file:
+            raise ManifestError(
+                f"{where}: setup={setup!r} contradicts calibration_type {kind!r} in the file"
+            )
+        setup = from_file
+    if setup is None:
+        raise _err(
+            where,
+            "parameters.calibration_type",
+            "empty; pass setup='eye_to_hand' (eye_on_base) or 'eye_in_hand'",
+        )
+    if setup not in SETUPS:
+        raise ManifestError(f"setup: one of {SETUPS}, got {setup!r}")
+    samples = []
+    for i, s in enumerate(data["samples"]):
+        f = f"samples[{i}]"
+        if not isinstance(s, dict) or "robot" not in s or "tracking" not in s:
+            raise _err(where, f, "needs robot and tracking")
+        T_robot = pose(where, f"{f}.robot", _tf(where, f"{f}.robot", s["robot"]))
+        T_R_E = T_robot if setup == "eye_in_hand" else np.linalg.inv(T_robot)
+        samples.append(
+            {
+                "robot": {"matrix": T_R_E.tolist()},
+                "camera_target": _tf(where, f"{f}.tracking", s["tracking"]),
+                "name": str(i),
+            }
+        )
+    return parse({"setup": setup, "samples": samples}, base_dir=p.parent, where=where)
