@@ -13,6 +13,7 @@ pure and works under ``jax.jit`` and ``jax.vmap``::
 from squeeze_jax import (
     camera,
     cell,
+    deployment,
     distill,
     estimators,
     evaluation,
@@ -31,6 +32,7 @@ from squeeze_jax import (
 )
 from squeeze_jax.calibration import calibrate
 from squeeze_jax.cell import Cell, CellError, load_cell
+from squeeze_jax.deployment import deploy
 from squeeze_jax.env import Env, EnvConfig, EnvState, make_env
 from squeeze_jax.handeye import calibrate_multi, hand_eye
 from squeeze_jax.kinematics import IKResult, fk, fk_marker, fk_mjx, ik, jacobian
@@ -47,6 +49,7 @@ __version__ = "0.1.0"
 __all__ = [
     "camera",
     "cell",
+    "deployment",
     "distill",
     "estimators",
     "evaluation",
@@ -85,6 +88,7 @@ __all__ = [
     "reward",
     "calibrate",
     "calibrate_multi",
+    "deploy",
     "summary",
     "add_auc",
     "hand_eye",

@@ -206,6 +206,9 @@ class Env:
     # (T_R_E, T_C_E_hat, valid) -> the reward's ADD (m; +inf if invalid), for estimates
     # taken outside the env (e.g. from rendered images)
     reward_add: Callable | None = None
+    # (state, action) -> (pose6_cmd, T_R_E_target): the pose an action commands, before IK
+    # (what a real robot is sent, ``sj.deploy``); a stop commands the current pose
+    target: Callable | None = None
 
 
 def continuous_rpy(R, ref):
@@ -421,6 +424,15 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         pose6 = jnp.where(moved, pose6, state.pose6_cmd)
         return Move(q, T_R_E, pose6, feasible, moved)
 
+    def target(state: EnvState, action):
+        """The commanded ``(pose6_cmd, T_R_E_target)`` of ``action`` (no IK, no checks of
+        reachability); a stop keeps ``state.pose6_cmd`` and ``state.T_R_E``."""
+        action, _ = _action(action)
+        _check_state(state)
+        pose6, T = _target(state, action)
+        stop = action == STOP
+        return jnp.where(stop, state.pose6_cmd, pose6), jnp.where(stop, state.T_R_E, T)
+
     def move(state: EnvState, action) -> Move:
         """Where ``action`` takes the arm (kinematics only). Refused (``feasible`` False,
         nothing moves) for an out-of-range traced action or an unusable traced state."""
@@ -481,4 +493,5 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         obs_dim,
         move=move,
         reward_add=reward_add,
+        target=target,
     )
