@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -10,6 +11,16 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 import squeeze_jax as sj
+
+# One persistent XLA compilation cache for the whole run: a function that several test
+# files (or both pytest-xdist workers, or a CLI test's subprocess) compile with the same
+# shapes is compiled once. It lives in pytest's own cache folder, so a fresh clone (CI)
+# starts cold; delete the folder to time a cold run locally.
+_JIT_CACHE = Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax-compilation"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_JIT_CACHE))
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 @pytest.fixture(scope="session")

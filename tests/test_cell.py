@@ -7,6 +7,7 @@ rendered frames, and the compiled chain against ``mjx.kinematics``.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import chex
@@ -469,20 +470,25 @@ def test_load_cell_by_name_and_missing_file():
 
 
 @pytest.mark.slow
-def test_mjx_env_equals_the_chain_on_1000_states_and_actions():
-    """EnvConfig(kinematics="mjx") gives the same reset and step (same keys) on Gen3 Lite:
-    step on 1000 states and actions, reset on the first 200 of their keys (MJX's reset,
-    30 IK iterations on the whole batch, is the slowest call of the suite on a CPU)."""
+def test_mjx_env_equals_the_chain_on_random_states_and_actions():
+    """EnvConfig(kinematics="mjx") gives the same step (same keys) as the chain on Gen3 Lite:
+    the observations, rewards and ends of 200 random states and actions; and with
+    SQUEEZE_JAX_FULL=1, 1000 of them and ``reset`` on 200 keys too. MJX's compile
+    dominates on a CPU (about 80 s for reset and step), so CI runs the step only: its IK
+    and validity are reset's too, and FK and Jacobians on both backends are checked to
+    1e-5 in ``test_cell_fk_equals_mujoco_c_and_mjx``."""
     from squeeze_jax.env import EnvConfig, make_env
 
-    n, n_reset = 1000, 200
+    full = os.environ.get("SQUEEZE_JAX_FULL") == "1"
+    n = 1000 if full else 200
     e_chain = make_env(EnvConfig())
     e_mjx = make_env(EnvConfig(kinematics="mjx"))
     assert e_mjx.scene.kinematics == "mjx"
     keys = jax.random.split(jax.random.PRNGKey(7), n)
     s1, o1 = jax.jit(jax.vmap(e_chain.reset))(keys)
-    s2, o2 = jax.jit(jax.vmap(e_mjx.reset))(keys[:n_reset])
-    np.testing.assert_allclose(np.asarray(o2), np.asarray(o1)[:n_reset], atol=1e-5)
+    if full:
+        s2, o2 = jax.jit(jax.vmap(e_mjx.reset))(keys[:200])
+        np.testing.assert_allclose(np.asarray(o2), np.asarray(o1)[:200], atol=1e-5)
     acts = jax.random.randint(jax.random.PRNGKey(8), (n,), 0, 13)
     k = jax.random.split(jax.random.PRNGKey(9), n)
     a = jax.jit(jax.vmap(e_chain.step))(k, s1, acts)

@@ -229,15 +229,15 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
             "0",
             "--video",
             "1",
+            "--methods",
+            "agent,random,model_based",  # the rendered oracle is run on its own below
             "--out",
             str(out),
         ]
     )
     assert rc == 0
     rep = json.loads((out / "rendered" / "report.json").read_text())
-    assert set(rep["methods"]) == {
-        "initial", "agent", "random", "model_based", "oracle_hand_eye"
-    }  # fmt: skip
+    assert set(rep["methods"]) == {"initial", "agent", "random", "model_based"}
     assert rep["meta"]["valid_initial"] == 1.0
     md = (out / "rendered" / "report.md").read_text()
     assert "rendered images" in md and "IPPE_SQUARE" in md
