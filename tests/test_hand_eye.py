@@ -547,6 +547,23 @@ def test_calibrate_multi_invalid(multi):
         he.calibrate_multi(T_R_E, T_R_E, P, -w)
 
 
+def _wide_recordings(n: int = 100, k: int = 12, seed: int = 0):
+    """(T_R_E, T_C_M, T_C_R) of ``n`` recordings of ``k`` random orientations each
+    (translations in [-0.3, 0.5] m, 0.5 mm / 0.05 deg noise on the marker poses)."""
+    rng = np.random.default_rng(seed)
+    T_C_R = np.asarray(se3.from_pose6(np.array([0.3, -0.2, 1.2, 2.0, 0.3, -0.4])), np.float64)
+    T_E_M = np.asarray(se3.from_pose6(np.array([0.02, -0.05, 0.1, 0.3, -0.2, 1.0])), np.float64)
+    T_R_E = np.tile(np.eye(4), (n, k, 1, 1))
+    for i in range(n):
+        T_R_E[i, :, :3, :3] = Rotation.random(k, random_state=rng.integers(1e9)).as_matrix()
+        T_R_E[i, :, :3, 3] = rng.uniform(-0.3, 0.5, (k, 3))
+    noise = np.tile(np.eye(4), (n, k, 1, 1))
+    rv = rng.normal(0, np.deg2rad(0.05), (n * k, 3))
+    noise[..., :3, :3] = Rotation.from_rotvec(rv).as_matrix().reshape(n, k, 3, 3)
+    noise[..., :3, 3] = rng.normal(0, 5e-4, (n, k, 3))
+    return T_R_E, T_C_R @ T_R_E @ T_E_M @ noise, T_C_R
+
+
 def test_pair_sign_near_180_degrees_under_noise():
     """Recordings whose pose pairs turn by nearly 180 degrees: measurement noise flips the
     canonical quaternion sign of the marker motion against the hand motion on some pairs.
@@ -555,22 +572,8 @@ def test_pair_sign_near_180_degrees_under_noise():
     on these 100 recordings (12 random orientations each, 0.5 mm / 0.05 deg noise, 7 pairs
     within 0.1 deg of 180 deg) Tsai was 35 mm and Daniilidis 39 mm off on one of them with
     valid=True; OpenCV's Daniilidis is 43 mm off on two."""
-    rng = np.random.default_rng(0)
-    k, n = 12, 100
-    T_C_R = np.asarray(se3.from_pose6(np.array([0.3, -0.2, 1.2, 2.0, 0.3, -0.4])), np.float64)
-    T_E_M = np.asarray(se3.from_pose6(np.array([0.02, -0.05, 0.1, 0.3, -0.2, 1.0])), np.float64)
-    T_R_E = np.tile(np.eye(4), (n, k, 1, 1))
-    for i in range(n):
-        T_R_E[i, :, :3, :3] = Rotation.random(k, random_state=rng.integers(1e9)).as_matrix()
-        T_R_E[i, :, :3, 3] = rng.uniform(-0.3, 0.5, (k, 3))
-    noise = np.tile(np.eye(4), (n, k, 1, 1))
-    noise[..., :3, :3] = (
-        Rotation.from_rotvec(rng.normal(0, np.deg2rad(0.05), (n * k, 3)))
-        .as_matrix()
-        .reshape(n, k, 3, 3)
-    )
-    noise[..., :3, 3] = rng.normal(0, 5e-4, (n, k, 3))
-    T_C_M = T_C_R @ T_R_E @ T_E_M @ noise
+    T_R_E, T_C_M, T_C_R = _wide_recordings()
+    n, k = T_R_E.shape[:2]
     # The set holds pairs within 0.1 deg of 180 deg, where the noise can flip the sign.
     near = 0
     for i in range(n):

@@ -296,8 +296,9 @@ def _tf_dict(T):
 def test_easy_handeye_samples_import_in_its_frame_conventions(setup, tmp_path):
     """An easy_handeye2 ``.samples`` file written the way its sampler looks tf up (robot:
     base -> tool for eye-in-hand, tool -> base for eye-on-base; tracking: camera -> marker).
-    The import recovers T_R_E exactly, and calibrating it gives the truth and what
-    easy_handeye itself computes (cv2.calibrateHandEye on the file as it stands)."""
+    The import recovers T_R_E and T_C_M (so every solver sees the recording as simulated),
+    and easy_handeye's own computation on the file as it stands (cv2.calibrateHandEye)
+    gives the truth, which pins down its convention."""
     rng = np.random.default_rng(5)
     T_R_E, T_C_M, T_fixed, T_moving = _simulated(rng, k=12)
     if setup == "eye_in_hand":  # camera on the tool (T_E_C = T_fixed), target in the base
@@ -315,14 +316,6 @@ def test_easy_handeye_samples_import_in_its_frame_conventions(setup, tmp_path):
     assert m.setup == setup and m.K is None and len(m.samples) == 12
     np.testing.assert_allclose(np.array([s.T_R_E for s in m.samples]), T_R_E, atol=1e-6)
     np.testing.assert_allclose(np.array([s.T_C_M for s in m.samples]), T_C_M, atol=1e-6)
-    cal = calibrate_recording(
-        np.array([s.T_R_E for s in m.samples]),
-        np.array([s.T_C_M for s in m.samples]),
-        setup=setup,
-        method="park",
-        bootstrap=20,
-    )
-    assert np.linalg.norm(cal.T_fixed[:3, 3] - T_fixed[:3, 3]) < 0.002
     # easy_handeye's own computation: the file's transforms straight into OpenCV.
     R, t = cv2.calibrateHandEye(
         robot[:, :3, :3],
@@ -359,3 +352,22 @@ def test_calibrate_py_end_to_end(folder, tmp_path):
     assert np.linalg.norm(t - [-0.0309, 1.2693, 0.2786]) < 0.02
     assert res["ros"].startswith("ros2 run tf2_ros static_transform_publisher --x ")
     assert (out / "calibration.yaml").exists() and (out / "residuals.png").stat().st_size > 0
+
+
+def test_a_target_never_found_is_a_clear_error(tmp_path, capsys):
+    import calibrate
+
+    (tmp_path / "images").mkdir()
+    for i in range(5):
+        cv2.imwrite(str(tmp_path / "images" / f"{i}.png"), np.full((480, 640), 128, np.uint8))
+    m = _manifest()
+    m["samples"] = [
+        {"robot": {"t": [0.3, 0.1 * i, 0.4], "q": [0, 0, 0, 1]}, "image": f"images/{i}.png"}
+        for i in range(5)
+    ]
+    (tmp_path / "rec.yaml").write_text(yaml.safe_dump(m))
+    rc = calibrate.main(["--manifest", str(tmp_path / "rec.yaml"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "target was found in none of the 5 images" in err, err
+    assert not (tmp_path / "o" / "calibration.json").exists()
