@@ -11,9 +11,6 @@ import pytest
 import squeeze_jax as sj
 from squeeze_jax import deployment as D
 
-# Its module fixtures are costly to build: every test of this file runs on one xdist worker.
-pytestmark = pytest.mark.xdist_group("deploy")
-
 MODEL = "models/marker"
 # Keys are matched without the wall-clock time and the fault messages' wording.
 _SAME = ("episode", "event", "n", "action", "T_R_E_cmd", "T_R_E", "pose6_cmd", "T_C_E_hat")

@@ -27,9 +27,6 @@ from squeeze_jax.distill import pipeline as P
 from squeeze_jax.distill import validate as V
 from squeeze_jax.estimators import _se3_perturb
 
-# Its module fixtures are costly to build: every test of this file runs on one xdist worker.
-pytestmark = pytest.mark.xdist_group("distill")
-
 SIGMA_T, SIGMA_R = 0.0005, 0.002  # the stub's noise (m, rad)
 
 

@@ -19,9 +19,6 @@ from squeeze_jax import evaluation as E
 from squeeze_jax import report as R
 from squeeze_jax.env import STOP
 
-# Its module fixtures are costly to build: every test of this file runs on one xdist worker.
-pytestmark = pytest.mark.xdist_group("evaluation")
-
 ROOT = Path(__file__).resolve().parents[1]
 FAMILIES = ("depth", "keypoint", "zero_shot", "marker")
 STAT_KEYS = {"mean", "std", "median", "mad", "iqr_mean", "iqr_std"}

@@ -25,9 +25,6 @@ from scipy.spatial.transform import Rotation
 from squeeze_jax import handeye as he
 from squeeze_jax import se3
 
-# Its module fixtures are costly to build: every test of this file runs on one xdist worker.
-pytestmark = pytest.mark.xdist_group("hand_eye")
-
 METHODS = he.HAND_EYE_METHODS
 CV_HE = {
     "tsai": cv2.CALIB_HAND_EYE_TSAI,

@@ -25,9 +25,6 @@ from squeeze_jax.perception import (
     render,
 )
 
-# Its module fixtures are costly to build: every test of this file runs on one xdist worker.
-pytestmark = pytest.mark.xdist_group("keypoints")
-
 
 def _gl_or_skip():
     try:

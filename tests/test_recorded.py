@@ -27,9 +27,6 @@ from squeeze_jax.recorded import (
 )
 from squeeze_jax.recorded.calibrate import CalibrationError, calibrate_recording
 
-# Its module fixtures are costly to build: every test of this file runs on one xdist worker.
-pytestmark = pytest.mark.xdist_group("recorded")
-
 DATA = Path(__file__).resolve().parent / "data" / "charuco_eye_to_hand"
 OPENCV = {
     "tsai": cv2.CALIB_HAND_EYE_TSAI,

@@ -17,9 +17,6 @@ from scipy.spatial.transform import Rotation
 import squeeze_jax as sj
 from squeeze_jax import render
 
-# Its module fixtures are costly to build: every test of this file runs on one xdist worker.
-pytestmark = pytest.mark.xdist_group("render")
-
 
 @pytest.fixture(scope="module")
 def scene():

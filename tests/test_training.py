@@ -18,9 +18,6 @@ import squeeze_jax as sj
 from squeeze_jax import sac, training
 from squeeze_jax.env import EnvConfig
 
-# Its module fixtures are costly to build: every test of this file runs on one xdist worker.
-pytestmark = pytest.mark.xdist_group("training")
-
 ROOT = Path(__file__).resolve().parents[1]
 TINY = sac.SACConfig(
     total_env_steps=256,
