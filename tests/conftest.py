@@ -64,3 +64,27 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+# The files that take longest, first: with ``--dist loadfile`` (pyproject.toml) a file runs
+# whole on one worker, and starting the long ones first keeps a long one from running alone
+# at the end (longest-first scheduling). Within a file the order is unchanged.
+_LONG_FIRST = (
+    "test_distill.py",
+    "test_evaluation.py",
+    "test_cell.py",
+    "test_render.py",
+    "test_training.py",
+    "test_recorded.py",
+    "test_keypoints.py",
+    "test_hand_eye.py",
+    "test_estimators.py",
+    "test_fuzz_hand_eye.py",
+    "test_env.py",
+    "test_gym.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(_LONG_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))
