@@ -65,6 +65,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from squeeze_jax.env import STOP, EnvState, continuous_rpy, make_env
+from squeeze_jax.training import atomic_write_bytes
 
 __all__ = [
     "DeployResult",
@@ -79,7 +80,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SESSION_VERSION = 1
-# Events that end an episode, and those that change the arm's recorded state.
+# Events that end an episode.
 _END = ("stop", "truncated", "aborted", "start_failed")
 
 
@@ -114,12 +115,6 @@ class DeployResult:
 
 
 # --------------------------------------------------------------------------- session files
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    from squeeze_jax.training import atomic_write_bytes
-
-    atomic_write_bytes(path, data)
 
 
 def _append(path: Path, record: dict) -> None:
@@ -165,12 +160,12 @@ def _save_frame(session: Path, name: str, frame) -> str:
     if not ok:
         raise ValueError("frame: could not be encoded as PNG")
     rel = f"frames/{name}.png"
-    _atomic_bytes(session / rel, png.tobytes())
+    atomic_write_bytes(session / rel, png.tobytes())
     depth = getattr(frame, "depth", None)
     if depth is not None:
         buf = io.BytesIO()
         np.save(buf, np.asarray(depth, np.float32))
-        _atomic_bytes(session / f"frames/{name}_depth.npy", buf.getvalue())
+        atomic_write_bytes(session / f"frames/{name}_depth.npy", buf.getvalue())
     return rel
 
 
@@ -383,7 +378,7 @@ def deploy(
                 "resume it with the same arguments or use a new folder"
             )
     else:
-        _atomic_bytes(spec_path, json.dumps(spec, indent=1).encode())
+        atomic_write_bytes(spec_path, json.dumps(spec, indent=1).encode())
     steps = session / "steps.jsonl"
     eps = _replay(read_session(session), len(S))
 
@@ -410,9 +405,7 @@ def deploy(
         )
 
     def record(e, event, **kw):
-        r = {"episode": e, "event": event, "time": time.time(), **kw}
-        _append(steps, r)
-        return r
+        _append(steps, {"episode": e, "event": event, "time": time.time(), **kw})
 
     def fault(ep, e, n, what, err):
         ep.faults += 1
@@ -575,7 +568,7 @@ def _result(session: Path, eps, calibration, method) -> DeployResult:
         "T_C_R_initial": _mat(T_C_R0),
         "episodes": episodes,
     }
-    _atomic_bytes(session / "result.json", json.dumps(doc, indent=1).encode())
+    atomic_write_bytes(session / "result.json", json.dumps(doc, indent=1).encode())
     return res
 
 
