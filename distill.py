@@ -59,6 +59,19 @@ def parser() -> argparse.ArgumentParser:
         help="estimator family whose action steps and agent recipe the surrogate uses "
         "(default: marker for marker, keypoint for keypoint_cnn, depth otherwise)",
     )
+    ap.add_argument(
+        "--along",
+        type=Path,
+        default=None,
+        metavar="RUN",
+        help="also render the states the agent in RUN (trained on a surrogate) visits and "
+        "the 12 moves from each, and fit to those too (DAgger-style; see docs/distill.md)",
+    )
+    ap.add_argument("--along-episodes", type=int, default=300, help="its episodes rolled out (300)")
+    ap.add_argument(
+        "--along-states", type=int, default=900, help="visited states kept, 13 renders each (900)"
+    )
+    ap.add_argument("--along-round", type=int, default=0, help="round: its episode keys (0)")
     ap.add_argument("--fit-steps", type=int, default=None, help="optimizer steps of the fit")
     ap.add_argument("--workers", type=int, default=1, help="render processes (default 1)")
     ap.add_argument("--collect-only", action="store_true", help="render and estimate, no fit")
@@ -77,6 +90,19 @@ def main(argv=None) -> int:
             ap.error(f"--{name.replace('_', '-')}: must be >= 1")
     if args.repeat < 0 or args.repeat > args.poses:
         ap.error("--repeat: between 0 and --poses")
+    if args.along is not None and not (args.along / "policy.msgpack").is_file():
+        ap.error(f"--along: {args.along} holds no trained agent (policy.msgpack)")
+    for name in ("along_episodes", "along_states"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name.replace('_', '-')}: must be >= 1")
+    along = None
+    if args.along is not None:
+        along = {
+            "policy": args.along,
+            "episodes": args.along_episodes,
+            "states": args.along_states,
+            "round": args.along_round,
+        }
     command = "python distill.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     t0 = time.time()
     try:
@@ -97,6 +123,7 @@ def main(argv=None) -> int:
             collect_only=args.collect_only,
             progress=not args.no_progress,
             command=command,
+            along=along,
         )
     except (C.CollectError, FileNotFoundError, PermissionError) as e:
         print(f"distill.py: error: {e}", file=sys.stderr)

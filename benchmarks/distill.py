@@ -3,13 +3,20 @@
     python benchmarks/distill.py validate models/distilled/marker models/distilled/keypoint_cnn
     python benchmarks/distill.py speed models/distilled/marker
     python benchmarks/distill.py all models/distilled/*/
+    python benchmarks/distill.py along models/distilled/keypoint_cnn_along \
+        models/distilled/keypoint_cnn
 
 ``validate`` recomputes each folder's validation from the rendered held-out samples that
 ``distill.py`` wrote (``samples/heldout_*``, ``samples/moves_*``; the rendering is not
 redone) and prints the table of ``validation.md``: per-pose and per-move Spearman ρ with
 the real estimator's draw-to-draw ceiling, quantiles, KS, repeatability. ``speed`` times
 one estimate of the jitted surrogate (a batch of 1024 configurations) against rendering a
-frame and running the real estimator on it, and prints the ratio.
+frame and running the real estimator on it, and prints the ratio. ``along`` takes a folder
+that ``distill.py --along`` wrote and, on its rendered samples along the agent's own
+trajectories (``samples/along*``), prints each listed surrogate's per-move ρ: the Spearman
+ρ between the surrogate's (median of 32 draws) and the real estimator's (one draw) change
+in hand-eye εt under each feasible move from each visited state. For a surrogate that was
+not fitted to those samples it is a held-out number; for the one that was, a fit check.
 """
 
 from __future__ import annotations
@@ -91,17 +98,66 @@ def cmd_speed(folders, n_frames: int = 20):
         )
 
 
+def cmd_along(folders, n_draws: int = 32):
+    from squeeze_jax.distill.along import along_set
+
+    src = Path(folders[0])
+    cfg = model.load(src).config
+    a = cfg.get("along")
+    if a is None:
+        raise SystemExit(f"{src}: not made with distill.py --along (its config has no 'along')")
+    s = along_set(
+        a["policy"], seed=cfg["seed"], round_=a["round"], episodes=a["episodes"],
+        max_states=a["states"],
+    )  # fmt: skip
+    d = collect.load_samples(src, f"along{a['round']}")
+    if not np.allclose(s.q, d["q"]):
+        raise SystemExit(f"{src}: the along samples do not match the plan of its config")
+    T_C_R = np.asarray(sj.load_scene().T_C_R, np.float64)
+    feas = s.extra["feasible"]
+    n_state = feas.shape[0]
+    slot = np.full(feas.shape, -1)
+    slot[feas] = np.arange(int(feas.sum()))  # sample row of (state, config), -1 if infeasible
+    _, _, he = validate.errors(d["T_C_E"], d["T_hat"], T_C_R)
+    he = np.where(np.asarray(d["valid"], bool), he, np.nan)
+    print(f"{src}: {n_state} visited states of {a['policy']}, {int(feas[:, 1:].sum())} moves")
+    print("| surrogate | fitted to these samples | per move ρ Δ hand-eye εt | best move agreed |")
+    print("|---|---|---|---|")
+    for f in folders:
+        sur = model.load(f)
+        Ts, vs = validate.surrogate_draws(
+            sur, jax.random.PRNGKey(9_200_000), d["T_C_E"], d["q"], n_draws
+        )
+        _, _, she = validate.errors(np.asarray(d["T_C_E"])[None], Ts, T_C_R)
+        typ = validate._median_valid(she, vs)
+
+        def delta(x):
+            v = np.where(slot >= 0, x[np.maximum(slot, 0)], np.nan)  # (states, 13)
+            return v[:, 1:] - v[:, :1]
+
+        dr, ds = delta(he), delta(typ)
+        ok = np.isfinite(dr) & np.isfinite(ds)
+        rho = validate.spearman(dr[ok], ds[ok])
+        full = np.isfinite(dr).all(1) & np.isfinite(ds).all(1)
+        agree = float(np.mean(np.argmin(dr[full], 1) == np.argmin(ds[full], 1)))
+        fitted = (sur.config.get("along") or {}).get("policy") == a["policy"]
+        print(f"| {f} | {'yes' if fitted else 'no'} | {rho:.3f} (n {int(ok.sum())}) | "
+              f"{100 * agree:.1f} % of {int(full.sum())} |")  # fmt: skip
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("what", choices=["validate", "speed", "all"])
+    ap.add_argument("what", choices=["validate", "speed", "along", "all"])
     ap.add_argument("folders", nargs="+", type=Path)
     args = ap.parse_args(argv)
     if args.what in ("validate", "all"):
         cmd_validate(args.folders)
     if args.what in ("speed", "all"):
         cmd_speed(args.folders)
+    if args.what == "along":
+        cmd_along(args.folders)
 
 
 if __name__ == "__main__":

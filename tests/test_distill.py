@@ -10,6 +10,7 @@ and trace counts of the jitted surrogate.
 from __future__ import annotations
 
 import json
+import shutil
 from typing import NamedTuple
 
 import chex
@@ -18,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats
+from scipy.spatial.transform import Rotation as Rot
 
 import squeeze_jax as sj
 from squeeze_jax import estimators
@@ -69,8 +71,17 @@ def stub(frame, scene):
     xi = field(frame.q) + np.r_[SIGMA_R * rng.normal(size=3), SIGMA_T * rng.normal(size=3)]
     if rng.uniform() < 0.05:  # a gross failure: 8 cm along the optical axis
         xi[5] += 0.08
-    T = np.asarray(_se3_perturb(jnp.asarray(frame.T_C_E), xi[:3], xi[3:]), np.float64)
-    return T, not invalid_region(frame.T_C_E)
+    return perturb(frame.T_C_E, xi), not invalid_region(frame.T_C_E)
+
+
+def perturb(T, xi):
+    """The model's perturbation in numpy (``estimators._se3_perturb``, checked equal in
+    test_errors_from_samples_inverts_the_perturbation): R_hat = exp(δr) R, t_hat = t + δt.
+    The stub runs once per sample, so it must not pay eager JAX dispatch."""
+    T_hat = np.array(T, np.float64)
+    T_hat[:3, :3] = Rot.from_rotvec(xi[:3]).as_matrix() @ T_hat[:3, :3]
+    T_hat[:3, 3] += xi[3:]
+    return T_hat
 
 
 def bad_stub(frame, scene):
@@ -137,6 +148,8 @@ def test_errors_from_samples_inverts_the_perturbation():
     xi = np.c_[0.05 * rng.normal(size=(20, 3)), 0.01 * rng.normal(size=(20, 3))]
     T_hat = np.asarray(jax.vmap(lambda t, x: _se3_perturb(t, x[:3], x[3:]))(T, xi))
     np.testing.assert_allclose(M.errors_from_samples(T, T_hat), xi, atol=2e-5)
+    T_np = np.stack([perturb(t, x) for t, x in zip(T, xi)])  # the stub's numpy version
+    np.testing.assert_allclose(T_np, T_hat, atol=2e-6)
 
 
 # --------------------------------------------------------------------------- recovery
@@ -217,12 +230,13 @@ def test_distilled_estimator_jit_batched_chex(distilled, scene):
     assert np.median(dt) < 0.02
 
 
-@pytest.mark.slow
-def test_train_py_on_a_distilled_surrogate(distilled, tmp_path):
+@pytest.fixture(scope="module")
+def stub_agent(distilled, tmp_path_factory):
+    """A tiny agent trained by train.py on the stub's surrogate: (run folder, exit code)."""
     import train
 
     folder, _ = distilled
-    out = tmp_path / "run"
+    out = tmp_path_factory.mktemp("stub_agent") / "run"
     rc = train.main(
         [
             "--estimator", "distilled", "--estimator-path", str(folder),
@@ -231,6 +245,13 @@ def test_train_py_on_a_distilled_surrogate(distilled, tmp_path):
             "--out", str(out), "--no-progress",
         ]
     )  # fmt: skip
+    return out, rc
+
+
+@pytest.mark.slow
+def test_train_py_on_a_distilled_surrogate(distilled, stub_agent):
+    folder, _ = distilled
+    out, rc = stub_agent
     assert rc == 0
     lines = (out / "log.jsonl").read_text().splitlines()
     assert len(lines) == 3  # 48 steps / (2 envs x 8 steps) chunks
@@ -240,6 +261,67 @@ def test_train_py_on_a_distilled_surrogate(distilled, tmp_path):
     assert cfg["env"]["reward_points"] == "base"  # the shipped recipe of the marker family
     pol = sj.load_policy(out)
     assert pol.config.env.estimator == "distilled"
+
+
+def test_split_poses_holds_out_the_last_base_poses_never_along_ones():
+    pidx = np.r_[np.repeat(np.arange(10), 2), -1, -2, -3]  # 10 poses x 2 draws, 3 along
+    tr, va = M.split_poses(pidx, 0.1)  # cut at the 0.9 quantile of 0..9: 8.1
+    np.testing.assert_array_equal(va, [18, 19])  # pose 9, both draws
+    np.testing.assert_array_equal(tr, np.r_[0:18, 20, 21, 22])
+    tr, va = M.split_poses(pidx, 0.0)
+    assert len(va) == 0 and len(tr) == len(pidx)
+
+
+@pytest.mark.slow
+def test_along_an_agents_own_trajectories(distilled, stub_agent, tmp_path):
+    """DAgger-style samples: the states the agent visits on its surrogate and the 12 moves
+    from each; rendered, and fitted together with the base samples."""
+    from squeeze_jax import evaluation as E
+    from squeeze_jax.distill import along as A
+
+    folder, data = distilled
+    agent, _ = stub_agent
+    pol = sj.load_policy(agent)
+    env = sj.make_env(pol.config.env)
+    act = lambda o, k: pol.act(o, k, True)  # noqa: E731
+    key = jax.random.PRNGKey(A.ALONG_SEED_OFFSET)
+    # Every visited state, against evaluation's rollout with the same key: one state at
+    # the start and one per move (a stop keeps the pose), and the final pose among them.
+    states, alive = A.visited(env, act, key, 6)
+    r = E.rollout(env, act, key, 6)
+    n_moves = np.asarray(r.length) - np.asarray(r.stopped)
+    np.testing.assert_array_equal(alive.sum(0), 1 + n_moves)
+    q_all, q_final = np.asarray(states.q), np.asarray(r.final.q)
+    for e in range(6):
+        d = np.abs(q_all[alive[:, e], e] - q_final[e]).max(-1)
+        assert d.min() < 1e-6
+    s = A.along_set(agent, seed=3, episodes=6, max_states=10)
+    cfgs, feas = s.extra["configs"], s.extra["feasible"]
+    assert cfgs.shape == (10, 13, 6) and feas[:, 0].all() and feas.mean() > 0.5
+    chosen = q_all[s.extra["step"], s.extra["episode"]]
+    np.testing.assert_allclose(cfgs[:, 0], chosen)
+    moved = np.abs(cfgs[:, 1:] - cfgs[:, :1]).max(-1)
+    assert np.all(moved[feas[:, 1:]] > 1e-4)  # a feasible move moves the arm
+    np.testing.assert_array_equal(s.q, cfgs.reshape(-1, 6)[feas.reshape(-1)])
+    assert np.all(s.pose_index < 0) and len(np.unique(s.seeds)) == len(s.seeds)
+    for split in ("train", "heldout", "moves"):  # its noise seeds are its own
+        assert not np.isin(s.seeds, data[split]["seeds"]).any()
+    # The pipeline: base shards reused (no render), the along samples rendered and fitted.
+    work = tmp_path / "stub"
+    shutil.copytree(folder / "samples", work / "samples")
+    along = {"policy": agent, "episodes": 6, "states": 10, "round": 0}
+    d = P.run(
+        [P.Job(stub, "stub", work, "marker", False, False)],
+        seed=3, poses=2000, repeat=200, draws=2, heldout=300, move_starts=12,
+        fit_steps=50, fit_kwargs={"hidden": (16, 16)}, progress=False, command="test",
+        renderer=FakeRenderer(), along=along,
+    )  # fmt: skip
+    got = d["stub"]["along"]
+    np.testing.assert_array_equal(got["q"], s.q)
+    cfg = json.loads((work / "config.json").read_text())
+    assert cfg["along"]["samples"] == len(s.q) and cfg["along"]["policy"] == str(agent)
+    assert cfg["fit"]["samples"] == 2200 + len(s.q)
+    assert got["valid"].mean() > 0.5
 
 
 # --------------------------------------------------------------------------- bad input

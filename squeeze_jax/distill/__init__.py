@@ -10,14 +10,16 @@ In the order the data flows:
 * ``surrogate``: the jitted ``estimate(key, scene, q)`` of a fitted model
   (``estimators.make("distilled", path=DIR)``).
 * ``validate``: the surrogate against the real estimator on held-out poses and moves.
+* ``along``: samples along an agent's own trajectories, for a DAgger-style refit.
 * ``pipeline``: all of it for ``distill.py``.
 """
 
-from squeeze_jax.distill import collect, model, pipeline, plan, surrogate, validate
+from squeeze_jax.distill import along, collect, model, pipeline, plan, surrogate, validate
 from squeeze_jax.distill.model import SurrogateError, load
 
 __all__ = [
     "SurrogateError",
+    "along",
     "collect",
     "load",
     "model",

@@ -41,6 +41,7 @@ __all__ = [
     "fit",
     "fit_and_save",
     "load",
+    "split_poses",
     "FORMAT",
 ]
 
@@ -126,6 +127,17 @@ def _robust_scale(xi) -> np.ndarray:
     return np.maximum(mad, np.array([1e-5] * 3 + [1e-5] * 3))
 
 
+def split_poses(pose_index, val_fraction: float = 0.1):
+    """(fit rows, held-out rows): the poses with the top ``val_fraction`` of the
+    non-negative pose indices are held out, with every draw at them. Negative indices
+    (samples along an agent's trajectories, ``along.along_set``) always stay in the fit."""
+    pidx = np.asarray(pose_index)
+    base = pidx[pidx >= 0]
+    cut = np.quantile(base, 1 - val_fraction) if val_fraction > 0 and len(base) else np.inf
+    is_val = (pidx >= 0) & (pidx > cut)
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
 def fit(
     train: dict,
     *,
@@ -154,10 +166,7 @@ def fit(
     scale = _robust_scale(xi[valid])
     xs = ((x - x_mean) / x_std).astype(np.float32)
     zs = (xi / scale).astype(np.float32)
-    pidx = np.asarray(train.get("pose_index", np.arange(len(valid))))
-    cut = np.quantile(pidx, 1 - val_fraction) if val_fraction > 0 else np.inf
-    is_val = pidx > cut
-    tr, va = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+    tr, va = split_poses(train.get("pose_index", np.arange(len(valid))), val_fraction)
     n = len(tr)
     steps = steps or int(np.clip(40 * n // batch * 5, 2000, 6000))
     model = ErrorModel(tuple(hidden))

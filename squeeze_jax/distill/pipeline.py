@@ -112,11 +112,15 @@ def run(
     progress=True,
     command="",
     renderer=None,
+    along=None,
 ):
     """Collect, fit and validate every job; returns the collected data per job name.
 
     ``renderer`` replaces MuJoCo's renderer (see ``collect.collect``); ``fit_kwargs`` go
-    to ``model.fit`` (e.g. a smaller ``hidden``)."""
+    to ``model.fit`` (e.g. a smaller ``hidden``). ``along``: ``{"policy": run folder,
+    "episodes": N, "states": M, "round": r}`` also renders the states that agent visits
+    on its surrogate and the 12 moves from each (``along.along_set``), and fits to the
+    base samples and those together."""
     data = collect_all(
         jobs,
         seed=seed,
@@ -129,9 +133,13 @@ def run(
         progress=progress,
         renderer=renderer,
     )
+    if along is not None:
+        _collect_along(
+            jobs, data, along, seed=seed, workers=workers, progress=progress, renderer=renderer
+        )
     for j in jobs:
         d = data[j.name]
-        for split in ("train", "heldout", "moves"):
+        for split in ("train", "heldout", "moves") + (("along",) if along else ()):
             st = np.bincount(d[split]["status"], minlength=len(C.STATUS))
             print(
                 f"{j.name} {split}: {len(d[split]['valid'])} samples, valid "
@@ -161,9 +169,17 @@ def run(
             "move_steps": d["move_steps"],
             "command": command,
         }
+        train = d["train"]
+        if along is not None:
+            settings["along"] = {
+                **{k: along[k] for k in ("episodes", "states", "round")},
+                "policy": str(along["policy"]),
+                "samples": int(len(d["along"]["valid"])),
+            }
+            train = {k: np.concatenate([train[k], d["along"][k]]) for k in train}
         fitted = model.fit_and_save(
             j.folder,
-            d["train"],
+            train,
             settings,
             steps=fit_steps,
             progress=progress,
@@ -171,3 +187,32 @@ def run(
         )
         validate.validate_and_save(j.folder, fitted, d, j.steps)
     return data
+
+
+def _collect_along(jobs, data, along, *, seed, workers, progress, renderer):
+    """Render the agent's visited states and their moves for every job (``data[name]
+    ["along"]``, with ``along_plan``)."""
+    from squeeze_jax.distill.along import along_set
+
+    s = along_set(
+        along["policy"],
+        seed=seed,
+        round_=along["round"],
+        episodes=along["episodes"],
+        max_states=along["states"],
+    )
+    for group in _groups(jobs):
+        res = C.collect(
+            [j.spec for j in group],
+            s.q,
+            s.seeds,
+            [j.folder for j in group],
+            f"along{along['round']}",
+            workers=workers,
+            progress=progress,
+            renderer=renderer,
+        )
+        for j, r in zip(group, res):
+            r.update(pose_index=s.pose_index, draw=s.draw)
+            data[j.name]["along"] = r
+            data[j.name]["along_plan"] = s
