@@ -25,15 +25,23 @@ STAT_KEYS = {"mean", "std", "median", "mad", "iqr_mean", "iqr_std"}
 
 
 @pytest.fixture(scope="module")
-def depth_env():
-    return sj.make_env(sj.EnvConfig(estimator="depth"))
+def depth_policy():
+    return sj.load_policy(ROOT / "models/depth")
 
 
 @pytest.fixture(scope="module")
-def small_eval(depth_env):
-    """Every baseline on the same 6 episodes (one compiled rollout each)."""
+def depth_env(depth_policy):
+    """The shipped depth agent's environment: the one ``eval.py --model models/depth``
+    builds, so that its rollouts of 4 episodes (test_eval_cli_writes_report_and_figures)
+    are the same programs as small_eval's and come from the compilation cache."""
+    return sj.make_env(depth_policy.config.env)
+
+
+@pytest.fixture(scope="module")
+def small_eval(depth_env, depth_policy):
+    """Every baseline on the same 4 episodes (one compiled rollout each)."""
     env = depth_env
-    pol = sj.load_policy(ROOT / "models/depth")
+    pol = depth_policy
     policies = {
         "agent": (lambda o, k: pol.act(o, k, True), False),
         "random": (E.random_policy(env), False),
@@ -41,12 +49,12 @@ def small_eval(depth_env):
         "oracle_hand_eye": (E.make_oracle(env, "hand_eye"), True),
         "model_based": (E.make_model_based(env), True),
     }
-    return R.evaluate(env, policies, jax.random.PRNGKey(11), 6)
+    return R.evaluate(env, policies, jax.random.PRNGKey(11), 4)
 
 
-def test_oracle_never_ends_worse_than_it_started_and_moves(small_eval):
+def test_oracle_never_ends_worse_than_it_started_and_moves(small_eval, depth_env):
     r = small_eval["oracle"]
-    env = sj.make_env(sj.EnvConfig(estimator="depth"))
+    env = depth_env
     add0 = np.asarray(E.gripper_add(env, r.initial))
     add1 = np.asarray(E.gripper_add(env, r.final))
     np.testing.assert_allclose(add0, np.asarray(r.initial.add_0), rtol=1e-6)
@@ -63,8 +71,8 @@ def test_oracle_never_ends_worse_than_it_started_and_moves(small_eval):
 
 def test_all_methods_start_from_the_same_poses_and_report_has_every_key(depth_env, small_eval):
     meta = {"model": "models/depth", "estimator": "depth", "estimator_seed": 0,
-            "episodes": 6, "eval_key": 11, "command": "test", "seconds": 0.0}  # fmt: skip
-    rep = R.build_report(depth_env, small_eval, meta, multi_pose_k=3)
+            "episodes": 4, "eval_key": 11, "command": "test", "seconds": 0.0}  # fmt: skip
+    rep = R.build_report(depth_env, small_eval, meta, multi_pose_k=2)
     assert set(rep["methods"]) == {
         "initial", "agent", "random", "oracle", "oracle_hand_eye", "model_based"
     }  # fmt: skip
@@ -86,11 +94,13 @@ def test_all_methods_start_from_the_same_poses_and_report_has_every_key(depth_en
     assert "Table I" in md and "Table II" in md and "Table III" in md and "DenseFusion" in md
 
 
-def test_episode_states_replays_the_rollouts_episode(depth_env, small_eval):
-    """The trajectory figure's replay is the evaluated episode: same start, actions, end."""
-    r = small_eval["random"]
-    ep = 2
-    steps = R.episode_states(depth_env, E.random_policy(depth_env), jax.random.PRNGKey(11), ep)
+def test_episode_states_replays_the_rollouts_episode(depth_env, depth_policy, small_eval):
+    """The trajectory figure's replay is the evaluated episode: same start, actions, end.
+    Episode 0 of the agent, as eval.py draws it (so the CLI test reuses its compile)."""
+    r = small_eval["agent"]
+    ep = 0
+    act = lambda o, k: depth_policy.act(o, k, True)  # noqa: E731
+    steps = R.episode_states(depth_env, act, jax.random.PRNGKey(11), ep)
     n = int(r.length[ep])
     assert len(steps) == n + 1 and steps[0][2] is None
     assert [a for _, _, a in steps[1:]] == [int(a) for a in np.asarray(r.actions[ep, :n])]
@@ -130,7 +140,9 @@ def test_predicted_add_matches_monte_carlo_of_cv2_solvepnp(scene):
 
 
 def test_multi_pose_and_table_iv_recover_the_truth_from_noise_free_states(depth_env):
-    """Table III/IV plumbing: exact estimates give zero error for every solver."""
+    """Table III/IV plumbing: exact estimates give zero error. Two solvers, one per
+    formulation (AX=XB, AX=ZB), keep the compile short; test_hand_eye checks every solver
+    on noise-free data."""
     sc = depth_env.scene
     s = sj.sample_initial(sc, jax.random.PRNGKey(5), 40)
     T_R_E = s.T_R_E
@@ -142,9 +154,10 @@ def test_multi_pose_and_table_iv_recover_the_truth_from_noise_free_states(depth_
     mp = R._multi_pose(depth_env, states, 10)
     assert mp["calibrations"] == 4 and mp["et_cm"]["mean"] < 1e-3 and mp["er_deg"]["mean"] < 1e-3
     fake = {"initial": states, "agent": E.Rollout(states, states, None, None, None)}
-    t4 = R.table_iv(depth_env, fake, viewpoints=20)
+    t4 = R.table_iv(depth_env, fake, viewpoints=20, methods=("tsai", "shah"))
     assert t4["calibrations"] == 2
     for name in ("initial", "agent"):
+        assert set(t4[name]) == {"tsai", "shah"}
         for m, row in t4[name].items():
             assert row["valid"] == 1.0, m
             assert row["et_cm"]["mean"] < 0.05 and row["er_deg"]["mean"] < 0.05, (m, row)
