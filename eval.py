@@ -42,8 +42,9 @@ It evaluates the initial pose, the agent, random actions, the model-based baseli
 hand-eye oracle (``--methods`` picks; the oracles render all 12 neighbours at every step)
 on the same held-out episodes (Table I rows), and for marker models Table IV's
 calibrations. It writes
-<out>/rendered/ (marker) or <out>/rendered_<NAME>/ (the others): report.md and
-report.json; ``--video N`` adds videos/episode_XXX.mp4 for the first N episodes.
+<out>/rendered/ (marker) or <out>/rendered_<NAME>/ (the others), with ``_validation``
+appended under ``--validation``: report.md and report.json; ``--video N`` adds
+videos/episode_XXX.mp4 for the first N episodes.
 """
 
 from __future__ import annotations
@@ -122,7 +123,7 @@ def _parser():
         "--render",
         action="store_true",
         help="estimate from rendered images with an image estimator instead of the "
-        "surrogate; writes <out>/rendered/ or <out>/rendered_<NAME>/",
+        "surrogate; writes <out>/rendered/ or <out>/rendered_<NAME>/ (+ _validation)",
     )
     ap.add_argument(
         "--image-estimator",
@@ -363,6 +364,8 @@ def _rendered(args, argv, policy, env, out) -> int:
             return 2
         est = image_estimators.RenderedEstimator(env.scene, img_est, strict=True)
         rdir = out / f"rendered_{name.replace(':', '_').replace('.', '_')}"
+    if args.validation:  # never overwrite the held-out report with the validation one
+        rdir = rdir.with_name(rdir.name + "_validation")
     rdir.mkdir(parents=True, exist_ok=True)
 
     def agent(o, k):

@@ -300,7 +300,8 @@ def to_markdown(rep: dict, title: str = "Evaluation report", figures: bool = Tru
     lines = [
         head,
         "",
-        f"{meta['episodes']} held-out episodes, evaluation key PRNGKey({meta['eval_key']}), "
+        f"{meta['episodes']} {'validation' if meta.get('validation') else 'held-out'} "
+        f"episodes, evaluation key PRNGKey({meta['eval_key']}), "
         f"estimator seed {meta['estimator_seed']}. Produced by `{meta['command']}` "
         f"in {meta['seconds']:.0f} s.",
         "",

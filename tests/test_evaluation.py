@@ -92,6 +92,9 @@ def test_all_methods_start_from_the_same_poses_and_report_has_every_key(depth_en
     np.testing.assert_allclose(rep["squeeze_ratio_hand_eye"], expected)
     md = R.to_markdown(rep)
     assert "Table I" in md and "Table II" in md and "Table III" in md and "DenseFusion" in md
+    assert "held-out episodes" in md
+    md_val = R.to_markdown({**rep, "meta": {**rep["meta"], "validation": True}})
+    assert "validation episodes" in md_val and "held-out episodes" not in md_val
 
 
 def test_episode_states_replays_the_rollouts_episode(depth_env, depth_policy, small_eval):
