@@ -273,9 +273,10 @@ def test_split_poses_holds_out_the_last_base_poses_never_along_ones():
 
 
 @pytest.mark.slow
-def test_along_an_agents_own_trajectories(distilled, stub_agent, tmp_path):
+def test_along_an_agents_own_trajectories(distilled, stub_agent, tmp_path, monkeypatch):
     """DAgger-style samples: the states the agent visits on its surrogate and the 12 moves
-    from each; rendered, and fitted together with the base samples."""
+    from each; rendered, and handed to the fit together with the base samples (the fit
+    and validation themselves are tested above, so here they are recorded, not run)."""
     from squeeze_jax import evaluation as E
     from squeeze_jax.distill import along as A
 
@@ -309,19 +310,32 @@ def test_along_an_agents_own_trajectories(distilled, stub_agent, tmp_path):
     # The pipeline: base shards reused (no render), the along samples rendered and fitted.
     work = tmp_path / "stub"
     shutil.copytree(folder / "samples", work / "samples")
+    fits, validated = [], []
+
+    def fake_fit(folder, train, settings, **kw):
+        fits.append((train, settings))
+        return "fitted"
+
+    monkeypatch.setattr(M, "fit_and_save", fake_fit)
+    monkeypatch.setattr(V, "validate_and_save", lambda *a: validated.append(a[1]))
     along = {"policy": agent, "episodes": 6, "states": 10, "round": 0}
     d = P.run(
         [P.Job(stub, "stub", work, "marker", False, False)],
         seed=3, poses=2000, repeat=200, draws=2, heldout=300, move_starts=12,
-        fit_steps=50, fit_kwargs={"hidden": (16, 16)}, progress=False, command="test",
-        renderer=FakeRenderer(), along=along,
+        progress=False, command="test", renderer=FakeRenderer(), along=along,
     )  # fmt: skip
     got = d["stub"]["along"]
     np.testing.assert_array_equal(got["q"], s.q)
-    cfg = json.loads((work / "config.json").read_text())
-    assert cfg["along"]["samples"] == len(s.q) and cfg["along"]["policy"] == str(agent)
-    assert cfg["fit"]["samples"] == 2200 + len(s.q)
     assert got["valid"].mean() > 0.5
+    (train, settings), = fits
+    assert validated == ["fitted"]
+    assert settings["along"]["samples"] == len(s.q) and settings["along"]["policy"] == str(agent)
+    base = d["stub"]["train"]
+    assert len(train["valid"]) == len(base["valid"]) + len(s.q) == 2200 + len(s.q)
+    np.testing.assert_array_equal(train["q"], np.concatenate([base["q"], s.q]))
+    np.testing.assert_array_equal(train["pose_index"][len(base["q"]):], s.pose_index)
+    tr, va = M.split_poses(train["pose_index"], 0.1)  # what the fit holds out: base poses only
+    assert np.isin(np.flatnonzero(train["pose_index"] < 0), tr).all() and len(va) > 0
 
 
 # --------------------------------------------------------------------------- bad input
