@@ -85,16 +85,21 @@ def main(argv=None) -> int:
     from squeeze_jax.distill import collect as C
     from squeeze_jax.distill import pipeline as P
 
-    for name in ("poses", "heldout", "move_starts", "draws", "workers"):
+    for name in (
+        "poses",
+        "heldout",
+        "move_starts",
+        "draws",
+        "workers",
+        "along_episodes",
+        "along_states",
+    ):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')}: must be >= 1")
     if args.repeat < 0 or args.repeat > args.poses:
         ap.error("--repeat: between 0 and --poses")
     if args.along is not None and not (args.along / "policy.msgpack").is_file():
         ap.error(f"--along: {args.along} holds no trained agent (policy.msgpack)")
-    for name in ("along_episodes", "along_states"):
-        if getattr(args, name) < 1:
-            ap.error(f"--{name.replace('_', '-')}: must be >= 1")
     along = None
     if args.along is not None:
         along = {

@@ -118,8 +118,13 @@ def cmd_along(folders, n_draws: int = 32):
     n_state = feas.shape[0]
     slot = np.full(feas.shape, -1)
     slot[feas] = np.arange(int(feas.sum()))  # sample row of (state, config), -1 if infeasible
+
+    def delta(x):  # per-sample values -> (states, 12) change under each move, NaN if none
+        v = np.where(slot >= 0, x[np.maximum(slot, 0)], np.nan)
+        return v[:, 1:] - v[:, :1]
+
     _, _, he = validate.errors(d["T_C_E"], d["T_hat"], T_C_R)
-    he = np.where(np.asarray(d["valid"], bool), he, np.nan)
+    dr = delta(np.where(np.asarray(d["valid"], bool), he, np.nan))
     print(f"{src}: {n_state} visited states of {a['policy']}, {int(feas[:, 1:].sum())} moves")
     print("| surrogate | fitted to these samples | per move ρ Δ hand-eye εt | best move agreed |")
     print("|---|---|---|---|")
@@ -129,13 +134,7 @@ def cmd_along(folders, n_draws: int = 32):
             sur, jax.random.PRNGKey(9_200_000), d["T_C_E"], d["q"], n_draws
         )
         _, _, she = validate.errors(np.asarray(d["T_C_E"])[None], Ts, T_C_R)
-        typ = validate._median_valid(she, vs)
-
-        def delta(x):
-            v = np.where(slot >= 0, x[np.maximum(slot, 0)], np.nan)  # (states, 13)
-            return v[:, 1:] - v[:, :1]
-
-        dr, ds = delta(he), delta(typ)
+        ds = delta(validate._median_valid(she, vs))
         ok = np.isfinite(dr) & np.isfinite(ds)
         rho = validate.spearman(dr[ok], ds[ok])
         full = np.isfinite(dr).all(1) & np.isfinite(ds).all(1)
