@@ -260,11 +260,9 @@ def main(argv=None) -> int:
         f"key {eval_key}",
         flush=True,
     )
-    rollouts = {}
-    for m in methods:
-        t = time.time()
-        rollouts.update(R.evaluate(env, {m: builders[m]}, key, args.episodes))
-        print(f"  {m:14s} {time.time() - t:6.1f} s", flush=True)
+    t = time.time()
+    rollouts = R.evaluate(env, {m: builders[m] for m in methods}, key, args.episodes)
+    print(f"  {', '.join(methods)}: {time.time() - t:.1f} s (one compiled rollout)", flush=True)
     meta = _meta(
         args,
         argv,

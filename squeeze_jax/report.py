@@ -124,16 +124,34 @@ PAPER = {
 def evaluate(env: Env, policies: dict[str, tuple[Callable, bool]], key, episodes: int):
     """Roll each ``name -> (act, sees_state)`` out over the same ``episodes`` initial poses.
 
-    Returns ``{name: Rollout}`` plus ``"initial"`` (the initial states). Each rollout is
-    one jitted call; all share ``key``, so they start from identical poses (checked).
+    Returns ``{name: Rollout}`` plus ``"initial"`` (the initial states). All methods are
+    one compiled program (the policy chosen by ``lax.switch`` on an index argument), run
+    once per method: the environment's reset and step, which dominate the compile, are
+    compiled once rather than once per method. All share ``key``, so they start from
+    identical poses (checked).
     """
+    names = list(policies)
+    if not names:
+        raise ValueError("evaluate: no policies given")
+
+    def as_state_policy(act, sees_state):
+        if sees_state:
+            return lambda o, k, s, ek: jnp.asarray(act(o, k, s, ek), jnp.int32)
+        return lambda o, k, s, ek: jnp.asarray(act(o, k), jnp.int32)
+
+    branches = [as_state_policy(*policies[n]) for n in names]
+
+    @jax.jit
+    def run(k, index):
+        def act(o, kk, s, ek):
+            return jax.lax.switch(index, branches, o, kk, s, ek)
+
+        return E.rollout(env, act, k, episodes, sees_state=True)
+
     out = {}
     initial = None
-    for name, (act, sees_state) in policies.items():
-        fn = jax.jit(
-            lambda k, act=act, s=sees_state: E.rollout(env, act, k, episodes, sees_state=s)
-        )
-        r = jax.block_until_ready(fn(key))
+    for i, name in enumerate(names):
+        r = jax.block_until_ready(run(key, jnp.asarray(i, jnp.int32)))
         if initial is None:
             initial = r.initial
         elif not np.array_equal(np.asarray(initial.q), np.asarray(r.initial.q)):

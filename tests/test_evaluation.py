@@ -208,15 +208,17 @@ def test_eval_rejects_another_family_a_missing_file_and_a_corrupted_checkpoint(t
 @pytest.mark.slow
 def test_eval_cli_writes_report_and_figures(tmp_path, capsys):
     out = tmp_path / "ev"
-    # Two methods keep this test short; small_eval covers the oracles and model-based.
+    # small_eval's methods in small_eval's order: the same compiled rollout (cache hit).
     code, cap = _run_eval(
         ["--model", ROOT / "models/depth", "--episodes", 4, "--multi-pose", 2, "--out", out,
-         "--methods", "agent,random"],
+         "--methods", "agent,random,oracle,oracle_hand_eye,model_based"],
         capsys,
     )  # fmt: skip
     assert code == 0, cap.err[-2000:]
     rep = json.loads((out / "report.json").read_text())
-    assert set(rep["methods"]) == {"initial", "agent", "random"}
+    assert set(rep["methods"]) == {
+        "initial", "agent", "random", "oracle", "oracle_hand_eye", "model_based"
+    }  # fmt: skip
     assert rep["meta"]["eval_key"] == E.EVAL_SEED_OFFSET
     for f in ("report.md", "add_threshold.png", "error_distributions.png", "trajectory.png"):
         assert (out / f).stat().st_size > 1000, f
