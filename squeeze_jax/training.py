@@ -358,10 +358,18 @@ def load_policy(path) -> Policy:
     from squeeze_jax.env import NUM_ACTIONS
 
     nets = sac.make_networks(obs_dim, NUM_ACTIONS, cfg.sac.hidden)
-    template = nets.init(jax.random.PRNGKey(0)).policy
+    # The parameters' structure and shapes only (eval_shape: no initialisation is run).
+    template = jax.eval_shape(nets.init, jax.random.PRNGKey(0)).policy
     try:
         params = serialization.from_bytes(template, pol_path.read_bytes())
-    except Exception as e:  # msgpack / structure errors
+        got = jax.tree_util.tree_map(lambda x: tuple(np.shape(x)), params)
+        want = jax.tree_util.tree_map(lambda x: tuple(x.shape), template)
+        if got != want:
+            raise ValueError(f"parameter shapes {got} where the config gives {want}")
+        params = jax.tree_util.tree_map(
+            lambda x, t: jnp.asarray(x, t.dtype), params, template
+        )
+    except Exception as e:  # msgpack / structure / shape errors
         raise ValueError(
             f"load_policy: {pol_path} is corrupted or does not match "
             f"the config ({type(e).__name__}: {e})"
