@@ -10,6 +10,28 @@ from squeeze_jax.perception.render import ARUCO_ID, ImageDetection, RenderError
 
 __all__ = ["rollout"]
 
+# The environment's jitted pieces, per environment (most recent few): eval.py rolls out
+# several methods on one env, and retracing reset and the IK for each cost seconds apiece.
+_JITTED: dict[int, tuple[object, dict]] = {}
+_JITTED_MAX = 4
+
+
+def _jitted(env) -> dict:
+    hit = _JITTED.get(id(env))
+    if hit is not None and hit[0] is env:
+        return hit[1]
+    fns = {
+        "reset": jax.jit(jax.vmap(env.reset)),
+        "observe": jax.jit(jax.vmap(env.observe)),
+        "move": jax.jit(jax.vmap(env.move)),
+        "moves_all": jax.jit(jax.vmap(jax.vmap(env.move, in_axes=(None, 0)), in_axes=(0, None))),
+        "reward_add": jax.jit(jax.vmap(env.reward_add)),
+    }
+    while len(_JITTED) >= _JITTED_MAX:
+        _JITTED.pop(next(iter(_JITTED)))
+    _JITTED[id(env)] = (env, fns)  # holding env keeps its id from being reused
+    return fns
+
 
 def _draw_overlay(frame_rgb, det: ImageDetection, T_C_E_true, K, text_lines):
     """BGR image with the detected points, true (thin) and estimated (thick) end-effector
@@ -84,13 +106,12 @@ def rollout(
         raise ValueError("estimator: built for another scene than env.scene")
     scene = env.scene
     k_reset, k_run = jax.random.split(key)
-    state, _ = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, episodes))
-    observe = jax.jit(jax.vmap(env.observe))
-    move = jax.jit(jax.vmap(env.move))
+    fns = _jitted(env)
+    state, _ = fns["reset"](jax.random.split(k_reset, episodes))
+    observe, move, moves_all = fns["observe"], fns["move"], fns["moves_all"]
     if oracle not in (None, "add", "hand_eye"):
         raise ValueError(f"oracle: None, 'add' or 'hand_eye', got {oracle!r}")
     policy = None if oracle is not None else jax.jit(jax.vmap(act))
-    moves_all = jax.jit(jax.vmap(jax.vmap(env.move, in_axes=(None, 0)), in_axes=(0, None)))
     T_C_R = np.asarray(scene.T_C_R, np.float64)
     K = estimator.K
     n_video = min(int(video_episodes), episodes) if video_dir is not None else 0
@@ -172,7 +193,7 @@ def rollout(
                 writers[e].write(img)
         return T, ok
 
-    reward_add = jax.jit(jax.vmap(env.reward_add))
+    reward_add = fns["reward_add"]
 
     def with_estimates(st, idx, T, ok):
         T_all = np.array(st.T_C_E_hat, np.float64)
