@@ -42,9 +42,6 @@ def visited(env, act, key, episodes: int):
 
     from squeeze_jax.env import STOP
 
-    k_reset, k_run = jax.random.split(key)
-    state0, obs0 = jax.vmap(env.reset)(jax.random.split(k_reset, episodes))
-
     def body(carry, k):
         state, obs, done = carry
         k_act, k_env = jax.random.split(k)
@@ -54,14 +51,16 @@ def visited(env, act, key, episodes: int):
         return (new, new_obs, done | d), (new, moved)
 
     @jax.jit
-    def run(state0, obs0, k_run):
+    def run(key):
+        k_reset, k_run = jax.random.split(key)  # as evaluation.rollout splits it
+        state0, obs0 = jax.vmap(env.reset)(jax.random.split(k_reset, episodes))
         z = jnp.zeros(episodes, bool)
         _, (states, moved) = jax.lax.scan(
             body, (state0, obs0, z), jax.random.split(k_run, env.config.max_steps)
         )
-        return states, moved
+        return state0, states, moved
 
-    states, moved = run(state0, obs0, k_run)
+    state0, states, moved = run(key)
     cat = lambda a, b: jnp.concatenate([a[None], b], 0)  # noqa: E731
     states = jax.tree_util.tree_map(cat, state0, states)
     alive = jnp.concatenate([jnp.ones((1, episodes), bool), moved], 0)

@@ -31,8 +31,6 @@ import numpy as np
 import optax
 from flax import serialization
 
-from squeeze_jax import se3
-
 __all__ = [
     "ErrorModel",
     "SurrogateError",
@@ -89,13 +87,24 @@ def features(T_C_E, q):
 
 
 def errors_from_samples(T_C_E, T_hat) -> np.ndarray:
-    """ξ (N, 6) = (δr, δt) with R_hat = exp(δr) R and t_hat = t + δt (camera frame)."""
-    T_C_E = jnp.asarray(T_C_E, jnp.float64 if jax.config.x64_enabled else jnp.float32)
-    T_hat = jnp.asarray(T_hat, T_C_E.dtype)
-    dR = T_hat[..., :3, :3] @ jnp.swapaxes(T_C_E[..., :3, :3], -1, -2)
-    dr = jax.vmap(se3._log_so3)(dR.reshape(-1, 3, 3)).reshape(dR.shape[:-2] + (3,))
+    """ξ (N, 6) = (δr, δt) with R_hat = exp(δr) R and t_hat = t + δt (camera frame).
+
+    Host-side numpy (float64; the rotation log by scipy): it runs on sample sets of every
+    size, where a jitted log would compile once per size and an eager one dispatch per op.
+    """
+    from scipy.spatial.transform import Rotation
+
+    T_C_E = np.asarray(T_C_E, np.float64)
+    T_hat = np.asarray(T_hat, np.float64)
+    lead = T_C_E.shape[:-2]
+    if T_hat.shape != T_C_E.shape:
+        raise ValueError(f"T_hat: shape {T_hat.shape}, expected {T_C_E.shape} like T_C_E")
+    if not lead or int(np.prod(lead)) == 0:
+        return np.zeros(lead + (6,))
+    dR = T_hat[..., :3, :3] @ np.swapaxes(T_C_E[..., :3, :3], -1, -2)
+    dr = Rotation.from_matrix(dR.reshape(-1, 3, 3)).as_rotvec().reshape(lead + (3,))
     dt = T_hat[..., :3, 3] - T_C_E[..., :3, 3]
-    return np.concatenate([np.asarray(dr), np.asarray(dt)], -1).astype(np.float64)
+    return np.concatenate([dr, dt], -1)
 
 
 def _gauss_logpdf(x, mu, log_sigma):
@@ -136,6 +145,9 @@ def split_poses(pose_index, val_fraction: float = 0.1):
     cut = np.quantile(base, 1 - val_fraction) if val_fraction > 0 and len(base) else np.inf
     is_val = (pidx >= 0) & (pidx > cut)
     return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+LOG_EVERY = 250  # fit: a log row (train and held-out NLL) every this many steps
 
 
 def fit(
@@ -179,10 +191,17 @@ def fit(
         return jnp.mean(nll(model.apply(p, xb), zb, vb))
 
     @jax.jit
-    def step(p, s, xb, zb, vb):
-        loss, g = jax.value_and_grad(loss_fn)(p, xb, zb, vb)
-        upd, s = opt.update(g, s, p)
-        return optax.apply_updates(p, upd), s, loss
+    def run_chunk(p, s, xs, zs, v, idx):
+        """``len(idx)`` Adam steps, one per row of batch indices (a ``lax.scan``)."""
+
+        def one(carry, b):
+            p, s = carry
+            loss, g = jax.value_and_grad(loss_fn)(p, xs[b], zs[b], v[b])
+            upd, s = opt.update(g, s, p)
+            return (optax.apply_updates(p, upd), s), loss
+
+        (p, s), losses = jax.lax.scan(one, (p, s), idx)
+        return p, s, losses[-1]
 
     eval_loss = jax.jit(loss_fn)
     rng = np.random.default_rng(seed)
@@ -193,16 +212,20 @@ def fit(
 
         bar = tqdm(total=steps, desc="fit error model", unit="step")
     xs_j, zs_j, v_j = jnp.asarray(xs), jnp.asarray(zs), jnp.asarray(valid)
-    for i in range(steps):
-        b = tr[rng.integers(0, n, min(batch, n))]
-        params, opt_state, loss = step(params, opt_state, xs_j[b], zs_j[b], v_j[b])
-        if (i + 1) % 250 == 0 or i + 1 == steps:
-            row = {"step": i + 1, "train_nll": float(loss), "seconds": time.time() - t0}
-            if len(va):
-                row["val_nll"] = float(eval_loss(params, xs_j[va], zs_j[va], v_j[va]))
-            log.append(row)
+    done = 0
+    while done < steps:
+        # Chunks end at each logged step (every LOG_EVERY and the last); the batches are
+        # drawn on the host in step order, as one step per call would draw them.
+        m = min(LOG_EVERY - done % LOG_EVERY, steps - done)
+        idx = tr[rng.integers(0, n, (m, min(batch, n)))]
+        params, opt_state, loss = run_chunk(params, opt_state, xs_j, zs_j, v_j, idx)
+        done += m
+        row = {"step": done, "train_nll": float(loss), "seconds": time.time() - t0}
+        if len(va):
+            row["val_nll"] = float(eval_loss(params, xs_j[va], zs_j[va], v_j[va]))
+        log.append(row)
         if bar is not None:
-            bar.update(1)
+            bar.update(m)
     if bar is not None:
         bar.close()
     norm = {

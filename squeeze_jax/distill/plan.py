@@ -67,6 +67,9 @@ def heldout_set(seed: int, n: int = 1000, draws: int = 2) -> SampleSet:
     return s._replace(extra={"pose6": pose6})
 
 
+_JITTED: dict = {}
+
+
 def move_set(
     seed: int, n_starts: int, steps: list[tuple[float, float]], draws: int = 2
 ) -> SampleSet:
@@ -84,12 +87,18 @@ def move_set(
     key = jax.random.PRNGKey(_pose_key(seed, "moves"))
     state0 = None
     for st, sr in steps:
-        env = make_env(EnvConfig(estimator="zero_shot", step_t=float(st), step_r=float(sr)))
+        k = ("move_env", float(st), float(sr))
+        if k not in _JITTED:  # kept for the process: a second move set retraces nothing
+            env = make_env(EnvConfig(estimator="zero_shot", step_t=float(st), step_r=float(sr)))
+            _JITTED[k] = (
+                jax.jit(jax.vmap(env.reset)),
+                jax.jit(jax.vmap(env.move, in_axes=(0, None))),
+            )
+        reset, mv = _JITTED[k]
         if state0 is None:
-            state0, _ = jax.jit(jax.vmap(env.reset))(jax.random.split(key, n_starts))
+            state0, _ = reset(jax.random.split(key, n_starts))
             qs.append(np.asarray(state0.q, np.float64))
             feas.append(np.asarray(state0.reset_ok, bool))
-        mv = jax.jit(jax.vmap(env.move, in_axes=(0, None)))
         table = []
         for a in range(12):
             tag = ("t", float(st), a) if a < 6 else ("r", float(sr), a)
