@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -55,14 +54,14 @@ class Calibration:
 
 
 def _solve(T_R_E, T_C_M, method):
-    T_C_R, T_E_M, ok = handeye.hand_eye(T_R_E, T_C_M, method=method)
-    T_C_R2, T_E_M2, ok2 = handeye.refine(
-        T_R_E, T_C_M, T_C_R, T_E_M, iters=20, rot_scale=ROT_SCALE_M
+    """The solver, then ``refine`` from its answer. Two compiled programs, not one: the
+    refinement (its shape depends on K only) is then compiled once for every solver."""
+    T_R_E, T_C_M = jnp.asarray(T_R_E), jnp.asarray(T_C_M)
+    T_C_R, T_E_M, ok = handeye._hand_eye(T_R_E, T_C_M, method=method)
+    T_C_R2, T_E_M2, ok2 = handeye._refine(
+        T_R_E, T_C_M, T_C_R, T_E_M, iters=20, scale=ROT_SCALE_M
     )
     return T_C_R, T_E_M, ok, T_C_R2, T_E_M2, ok & ok2
-
-
-_solve_jit = jax.jit(_solve, static_argnames="method")
 
 
 def residuals(T_R_E, T_C_M, T_C_R, T_E_M):
@@ -149,7 +148,7 @@ def calibrate_recording(
         out = {}
         for m in handeye.HAND_EYE_METHODS:
             T_X, T_Y, ok, T_Xr, T_Yr, okr = (
-                np.asarray(v) for v in _solve_jit(T_R_E[keep], meas[keep], method=m)
+                np.asarray(v) for v in _solve(T_R_E[keep], meas[keep], m)
             )
             dt, dr = residuals(T_R_E[keep], meas[keep], T_Xr, T_Yr)
             dt0, dr0 = residuals(T_R_E[keep], meas[keep], T_X, T_Y)
@@ -178,7 +177,7 @@ def calibrate_recording(
         raise CalibrationError("no solver gave a valid answer on these samples")
     while True:
         *_, T_Xr, T_Yr, okr = (
-            np.asarray(v) for v in _solve_jit(T_R_E[keep], meas[keep], method=best)
+            np.asarray(v) for v in _solve(T_R_E[keep], meas[keep], best)
         )
         if not okr:
             raise CalibrationError(f"{best} gave no valid answer on the kept samples")
@@ -201,13 +200,13 @@ def calibrate_recording(
             }
         )
         keep[idx] = False
-    # Bootstrap over the kept samples, one vmapped solve of all resamples.
+    # Bootstrap over the kept samples, one batched solve of all resamples.
     kept = np.flatnonzero(keep)
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(kept), (bootstrap, len(kept)))
     A, B = jnp.asarray(T_R_E[kept][idx]), jnp.asarray(meas[kept][idx])
     *_, T_Xb, T_Yb, okb = (
-        np.asarray(v) for v in jax.jit(jax.vmap(lambda a, b: _solve(a, b, best)))(A, B)
+        np.asarray(v) for v in _solve(A, B, best)  # batched: the solvers broadcast
     )
     T_fix, T_mov = fixed_moving(T_Xr, T_Yr)
     Fb = fixed_moving(T_Xb[okb], T_Yb[okb])[0]
