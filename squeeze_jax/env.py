@@ -374,10 +374,15 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         T = se3._make(R, state.T_R_E[:3, 3] + d[:3])
         return jnp.concatenate([T[:3, 3], continuous_rpy(R, ref_R)]), T
 
-    # A constant: the chain's FK (equal to MJX's to float rounding, tests/test_cell.py),
-    # since an eager MJX FK runs op by op (about 20 s on a CPU).
-    T_home = kinematics._fk(scene.replace(kinematics="chain"), scene.q_home)
-    pose6_home = jnp.concatenate([T_home[:3, 3], continuous_rpy(T_home[:3, :3], ref_R)])
+    # Constants, computed by one jitted call (run eagerly, each op is compiled on its own:
+    # seconds), with the chain's FK on every backend (equal to MJX's to float rounding,
+    # tests/test_cell.py; an eager MJX FK took about 20 s on a CPU).
+    @jax.jit
+    def _home():
+        T = kinematics._fk(scene.replace(kinematics="chain"), scene.q_home)
+        return T, jnp.concatenate([T[:3, 3], continuous_rpy(T[:3, :3], ref_R)])
+
+    T_home, pose6_home = _home()
     inf = jnp.asarray(jnp.inf, dtype)
 
     def _check_state(state: EnvState):

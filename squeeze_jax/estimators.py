@@ -388,10 +388,15 @@ def _make_marker(seed: int, p: MarkerParams):
     # (what remains after intrinsic calibration) and the plate's mounting error on the tool.
     k_dist, k_mount = jax.random.split(jax.random.PRNGKey(seed))
     distortion = _fourier_field(k_dist, 2, 2, 16)
-    mount = jax.random.normal(k_mount, (6,), jnp.float32)
-    T_mount = se3._make(
-        se3._exp_so3(p.mount_error_deg * _DEG * mount[:3]), p.mount_error_m * mount[3:]
-    )  # true plate pose in the nominal plate frame
+
+    @jax.jit  # one compiled call, not one per op
+    def mounting(k):
+        mount = jax.random.normal(k, (6,), jnp.float32)
+        return se3._make(
+            se3._exp_so3(p.mount_error_deg * _DEG * mount[:3]), p.mount_error_m * mount[3:]
+        )
+
+    T_mount = mounting(k_mount)  # true plate pose in the nominal plate frame
     cos_max = float(np.cos(p.max_view_deg * _DEG))
 
     def side_of(scene: Scene) -> float:
