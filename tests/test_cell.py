@@ -254,7 +254,7 @@ def test_seven_joint_chain_with_offsets_and_ref_equals_mujoco_c(seven):
             J[i], np.vstack([T_R_W[:3, :3] @ jp, T_R_W[:3, :3] @ jr]), atol=1e-5
         )
     target = sj.fk(sc, jnp.asarray(q[:50] * 0.2, jnp.float32))
-    res = jax.jit(lambda T: sj.ik(sc, jnp.zeros(7), T, iters=60, full_output=True))(target)
+    res = sj.ik(sc, jnp.zeros(7), target, iters=60, full_output=True)
     assert float(jnp.mean(res.ok)) > 0.9
 
 
@@ -313,15 +313,12 @@ def test_slide_joint_and_two_joints_in_one_body_equal_mujoco_c_on_both_backends(
     np.testing.assert_allclose(ours, ref, atol=1e-5)
     mjx_sc = kinematics.with_backend(sc, "mjx")
     np.testing.assert_allclose(
-        np.asarray(jax.jit(lambda q: sj.fk(mjx_sc, q))(jnp.asarray(q[:50], jnp.float32))),
-        ours[:50],
-        atol=1e-5,
+        np.asarray(sj.fk(mjx_sc, jnp.asarray(q[:50], jnp.float32))), ours[:50], atol=1e-5
     )
     d = mujoco.MjData(m)
     jp, jr = np.zeros((3, 9)), np.zeros((3, 9))
-    # Jitted: MJX run eagerly dispatches op by op (tens of seconds on a CPU).
-    J = np.asarray(jax.jit(lambda q: sj.jacobian(sc, q))(jnp.asarray(q[:10], jnp.float32)))
-    J_mjx = np.asarray(jax.jit(lambda q: sj.jacobian(mjx_sc, q))(jnp.asarray(q[:10], jnp.float32)))
+    J = np.asarray(sj.jacobian(sc, jnp.asarray(q[:10], jnp.float32)))
+    J_mjx = np.asarray(sj.jacobian(mjx_sc, jnp.asarray(q[:10], jnp.float32)))
     for i in range(10):
         d.qpos[:] = q[i]
         mujoco.mj_kinematics(m, d)
@@ -330,8 +327,7 @@ def test_slide_joint_and_two_joints_in_one_body_equal_mujoco_c_on_both_backends(
         np.testing.assert_allclose(J[i], np.vstack([jp, jr]), atol=1e-5)
     np.testing.assert_allclose(J_mjx, J, atol=1e-5)
     # Collision distances against mj_geomDistance (exact shapes only).
-    pair_d = jax.jit(lambda q: validity.pair_distances(sc, q))
-    d_cc, _ = (np.asarray(x) for x in pair_d(jnp.asarray(q[:50], jnp.float32)))
+    d_cc, _ = (np.asarray(x) for x in validity.pair_distances(sc, jnp.asarray(q[:50], jnp.float32)))
     gid = [m.geom(n).id for n in sc.capsule_names]
     fitted = {m.geom(n).id for n in sc.fitted_geoms}
     for b in range(50):
