@@ -23,6 +23,9 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+FULL = os.environ.get("SQUEEZE_JAX_FULL") == "1"
+
+
 @pytest.fixture(scope="session")
 def scene() -> sj.Scene:
     return sj.load_scene()
@@ -88,3 +91,9 @@ _LONG_FIRST = (
 def pytest_collection_modifyitems(session, config, items):
     rank = {name: i for i, name in enumerate(_LONG_FIRST)}
     items.sort(key=lambda it: rank.get(it.path.name, len(rank)))
+    # Tests marked ``full`` run only with SQUEEZE_JAX_FULL=1 (the full suite; README).
+    if not FULL:
+        skip = pytest.mark.skip(reason="full suite only: set SQUEEZE_JAX_FULL=1")
+        for item in items:
+            if "full" in item.keywords:
+                item.add_marker(skip)

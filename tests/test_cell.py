@@ -7,7 +7,6 @@ rendered frames, and the compiled chain against ``mjx.kinematics``.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import chex
@@ -469,26 +468,24 @@ def test_load_cell_by_name_and_missing_file():
 # --------------------------------------------------------------------------- MJX env
 
 
-@pytest.mark.slow
+@pytest.mark.full
 def test_mjx_env_equals_the_chain_on_random_states_and_actions():
     """EnvConfig(kinematics="mjx") gives the same step (same keys) as the chain on Gen3 Lite:
-    the observations, rewards and ends of 200 random states and actions; and with
-    SQUEEZE_JAX_FULL=1, 1000 of them and ``reset`` on 200 keys too. MJX's compile
-    dominates on a CPU (about 80 s for reset and step), so CI runs the step only: its IK
-    and validity are reset's too, and FK and Jacobians on both backends are checked to
-    1e-5 in ``test_cell_fk_equals_mujoco_c_and_mjx``."""
+    the observations, rewards and ends of 1000 random states and actions, and ``reset`` on
+    200 keys. Full suite only (SQUEEZE_JAX_FULL=1): MJX's compile of the step alone took
+    100-160 s of CI's 2 cores. In CI, FK and Jacobians on both backends are checked to 1e-5
+    (``test_cell_fk_equals_mujoco_c_and_mjx``, ``test_slide_joint_and_two_joints...``,
+    tests/test_kinematics.py), and the env uses the backend only through them."""
     from squeeze_jax.env import EnvConfig, make_env
 
-    full = os.environ.get("SQUEEZE_JAX_FULL") == "1"
-    n = 1000 if full else 200
+    n = 1000
     e_chain = make_env(EnvConfig())
     e_mjx = make_env(EnvConfig(kinematics="mjx"))
     assert e_mjx.scene.kinematics == "mjx"
     keys = jax.random.split(jax.random.PRNGKey(7), n)
     s1, o1 = jax.jit(jax.vmap(e_chain.reset))(keys)
-    if full:
-        s2, o2 = jax.jit(jax.vmap(e_mjx.reset))(keys[:200])
-        np.testing.assert_allclose(np.asarray(o2), np.asarray(o1)[:200], atol=1e-5)
+    s2, o2 = jax.jit(jax.vmap(e_mjx.reset))(keys[:200])
+    np.testing.assert_allclose(np.asarray(o2), np.asarray(o1)[:200], atol=1e-5)
     acts = jax.random.randint(jax.random.PRNGKey(8), (n,), 0, 13)
     k = jax.random.split(jax.random.PRNGKey(9), n)
     a = jax.jit(jax.vmap(e_chain.step))(k, s1, acts)
