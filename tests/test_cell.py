@@ -317,14 +317,12 @@ def test_slide_joint_and_two_joints_in_one_body_equal_mujoco_c_on_both_backends(
     d = mujoco.MjData(m)
     jp, jr = np.zeros((3, 9)), np.zeros((3, 9))
     J = np.asarray(sj.jacobian(sc, jnp.asarray(q[:10], jnp.float32)))
-    J_mjx = np.asarray(sj.jacobian(mjx_sc, jnp.asarray(q[:10], jnp.float32)))
     for i in range(10):
         d.qpos[:] = q[i]
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         mujoco.mj_jacSite(m, d, jp, jr, m.site("tool_frame").id)
         np.testing.assert_allclose(J[i], np.vstack([jp, jr]), atol=1e-5)
-    np.testing.assert_allclose(J_mjx, J, atol=1e-5)
     # Collision distances against mj_geomDistance (exact shapes only).
     d_cc, _ = (np.asarray(x) for x in validity.pair_distances(sc, jnp.asarray(q[:50], jnp.float32)))
     gid = [m.geom(n).id for n in sc.capsule_names]
@@ -336,6 +334,19 @@ def test_slide_joint_and_two_joints_in_one_body_equal_mujoco_c_on_both_backends(
             if gid[i] not in fitted and gid[j] not in fitted:
                 ref_d = mujoco.mj_geomDistance(m, d, gid[i], gid[j], 10.0, np.zeros(6))
                 assert abs(d_cc[b, p] - ref_d) < 2e-5
+
+
+@pytest.mark.full
+def test_slide_joint_jacobian_on_mjx_equals_the_chain(tmp_path):
+    """The slide-joint chain's Jacobian on MJX against the chain's (which CI checks against
+    mj_jacSite above). Full suite only: MJX's Jacobian costs ~20 s of op-by-op compile."""
+    path = tmp_path / "rail.xml"
+    path.write_text(_rail_variant())
+    sc = sj.load_scene(path, camera="cam")
+    q = np.random.default_rng(4).uniform(np.asarray(sc.q_low), np.asarray(sc.q_high), (10, 9))
+    J = np.asarray(sj.jacobian(sc, jnp.asarray(q, jnp.float32)))
+    J_mjx = np.asarray(sj.jacobian(kinematics.with_backend(sc, "mjx"), jnp.asarray(q, jnp.float32)))
+    np.testing.assert_allclose(J_mjx, J, atol=1e-5)
 
 
 def test_refused_chains_name_the_joint(tmp_path):
@@ -474,8 +485,8 @@ def test_mjx_env_equals_the_chain_on_random_states_and_actions():
     the observations, rewards and ends of 1000 random states and actions, and ``reset`` on
     200 keys. Full suite only (SQUEEZE_JAX_FULL=1): MJX's compile of the step alone took
     100-160 s of CI's 2 cores. In CI, FK and Jacobians on both backends are checked to 1e-5
-    (``test_cell_fk_equals_mujoco_c_and_mjx``, ``test_slide_joint_and_two_joints...``,
-    tests/test_kinematics.py), and the env uses the backend only through them."""
+    (``test_cell_fk_equals_mujoco_c_and_mjx``, tests/test_kinematics.py), and the env uses
+    the backend only through them."""
     from squeeze_jax.env import EnvConfig, make_env
 
     n = 1000
