@@ -148,6 +148,7 @@ def test_errors_from_samples_inverts_the_perturbation():
     xi = np.c_[0.05 * rng.normal(size=(20, 3)), 0.01 * rng.normal(size=(20, 3))]
     T_hat = np.asarray(jax.vmap(lambda t, x: _se3_perturb(t, x[:3], x[3:]))(T, xi))
     np.testing.assert_allclose(M.errors_from_samples(T, T_hat), xi, atol=2e-5)
+    np.testing.assert_allclose(M.errors_from_samples(T[3], T_hat[3]), xi[3], atol=2e-5)
     T_np = np.stack([perturb(t, x) for t, x in zip(T, xi)])  # the stub's numpy version
     np.testing.assert_allclose(T_np, T_hat, atol=2e-6)
 

@@ -99,7 +99,7 @@ def errors_from_samples(T_C_E, T_hat) -> np.ndarray:
     lead = T_C_E.shape[:-2]
     if T_hat.shape != T_C_E.shape:
         raise ValueError(f"T_hat: shape {T_hat.shape}, expected {T_C_E.shape} like T_C_E")
-    if not lead or int(np.prod(lead)) == 0:
+    if int(np.prod(lead)) == 0:  # an empty sample set (a single pose has lead ())
         return np.zeros(lead + (6,))
     dR = T_hat[..., :3, :3] @ np.swapaxes(T_C_E[..., :3, :3], -1, -2)
     dr = Rotation.from_matrix(dR.reshape(-1, 3, 3)).as_rotvec().reshape(lead + (3,))
