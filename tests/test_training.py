@@ -169,23 +169,23 @@ def test_cli_rejects_a_non_writable_output(tmp_path):
 
 
 @pytest.mark.slow
-def test_env_batch_shards_over_two_forced_cpu_devices():
-    code = """
-import jax, numpy as np
-from squeeze_jax import sac, training
-from squeeze_jax.env import EnvConfig
+def test_env_batch_shards_over_two_forced_cpu_devices(full_run, tmp_path):
+    """One chunk of ``CFG`` with its env batch split over two (forced) CPU devices equals
+    the same chunk on one device. The one-device reference runs here, where ``full_run``
+    has compiled it; the subprocess compiles only the sharded program."""
+    env, fns, run_chunk = training.build(CFG)
+    ref, _ = run_chunk(fns.init(jax.random.PRNGKey(CFG.seed)))
+    code = f"""
+import json, jax, numpy as np
+from squeeze_jax import training
 from squeeze_jax.sharding import shard_training_state
 assert len(jax.devices()) == 2
-cfg = training.RunConfig(EnvConfig(estimator="zero_shot"), sac.SACConfig(
-    total_env_steps=128, num_envs=4, chunk_steps=16, learning_starts=32, batch_size=16,
-    buffer_size=256, hidden=(16, 16)), 0)
-env, fns, _ = training.build(cfg)
-st = fns.init(jax.random.PRNGKey(0))
-f = jax.jit(fns.run_chunk)
-a, _ = f(st)
-b, _ = f(shard_training_state(st, 4))
+cfg = training.config_from_dict(json.loads({json.dumps(training.config_to_dict(CFG))!r}))
+env, fns, run_chunk = training.build(cfg)
+st = shard_training_state(fns.init(jax.random.PRNGKey(cfg.seed)), cfg.sac.num_envs)
+b, _ = run_chunk(st)
 assert len(b.obs.sharding.device_set) == 2, b.obs.sharding
-np.testing.assert_allclose(np.asarray(a.obs), np.asarray(b.obs), atol=1e-5)
+np.save({str(tmp_path / "obs.npy")!r}, np.asarray(b.obs))
 print("sharded ok")
 """
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
@@ -194,6 +194,7 @@ print("sharded ok")
     )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "sharded ok" in r.stdout
+    np.testing.assert_allclose(np.load(tmp_path / "obs.npy"), np.asarray(ref.obs), atol=1e-5)
 
 
 def test_policy_act_checks_obs_and_stops_on_garbage_under_jit():
