@@ -5,12 +5,24 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import jax
-import numpy as np
-import pytest
-from hypothesis import HealthCheck, settings
+FULL = os.environ.get("SQUEEZE_JAX_FULL") == "1"
 
-import squeeze_jax as sj
+# Compile time dominates this suite on a CPU. XLA's legacy CPU loop emitters compile
+# 20-25 % faster than its default fusion emitters (measured: the seven hand-eye solvers at
+# K = 20, 30.3 -> 24.3 s; test_training's run fixture 43.5 -> 33.3 s), so the CI suite uses
+# them; it is set before JAX starts its backend and reaches the CLI tests' subprocesses.
+# The full suite (SQUEEZE_JAX_FULL=1) keeps XLA's defaults, as users run them.
+if not FULL and "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
+    ).strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+import squeeze_jax as sj  # noqa: E402
 
 # One persistent XLA compilation cache for the whole run: a function that several test
 # files (or both pytest-xdist workers, or a CLI test's subprocess) compile with the same
@@ -21,9 +33,6 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_JIT_CACHE))
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-
-
-FULL = os.environ.get("SQUEEZE_JAX_FULL") == "1"
 
 
 @pytest.fixture(scope="session")

@@ -188,7 +188,8 @@ assert len(b.obs.sharding.device_set) == 2, b.obs.sharding
 np.save({str(tmp_path / "obs.npy")!r}, np.asarray(b.obs))
 print("sharded ok")
 """
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip())
     r = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600, cwd=ROOT
     )
