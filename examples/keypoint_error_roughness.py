@@ -17,7 +17,7 @@ An error that changes by about as much as the keypoint moves is a field with str
 the step scale, which no smooth function of the pose fitted to ~30k poses resolves::
 
     python examples/keypoint_error_roughness.py               # ~8 min on a 2-core CPU
-    python examples/keypoint_error_roughness.py --heldout 200 --move-starts 30   # ~2 min
+    python examples/keypoint_error_roughness.py --heldout 60 --move-starts 8   # 89 s
 """
 
 from __future__ import annotations
