@@ -16,7 +16,7 @@ start, two noise draws each, same seeds), and prints:
 An error that changes by about as much as the keypoint moves is a field with structure at
 the step scale, which no smooth function of the pose fitted to ~30k poses resolves::
 
-    python examples/keypoint_error_roughness.py               # ~8 min on a 2-core CPU
+    python examples/keypoint_error_roughness.py               # 901 s on a 2-core CPU
     python examples/keypoint_error_roughness.py --heldout 60 --move-starts 8   # 89 s
 """
 
