@@ -250,7 +250,7 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
     env = sj.make_env(sj.load_policy(root / "models" / "marker").config.env, scene)
     key = jax.random.PRNGKey(sj.evaluation.EVAL_SEED_OFFSET)
     k_reset, _ = jax.random.split(key)
-    s0, _ = jax.vmap(env.reset)(jax.random.split(k_reset, 2))
+    s0, _ = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, 2))  # the rollout's program
     est = render.RenderedMarker(scene)
     r = render.rollout(env, lambda o, k: jax.numpy.int32(12), key, 2, est, progress=False)
     np.testing.assert_allclose(np.asarray(r.initial.q), np.asarray(s0.q))
