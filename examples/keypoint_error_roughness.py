@@ -30,23 +30,16 @@ import numpy as np
 
 
 def _corr(a, b) -> float:
-    a, b = a - a.mean(), b - b.mean()
-    return float((a * b).sum() / math.sqrt((a * a).sum() * (b * b).sum()))
-
-
-def _project(K, P_E, T_C_E):
-    p = np.einsum("nij,kj->nki", T_C_E[:, :3, :3], P_E) + T_C_E[:, None, :3, 3]
-    uvw = np.einsum("ij,nkj->nki", K, p)
-    return uvw[..., :2] / uvw[..., 2:]
+    return float(np.corrcoef(a, b)[0, 1])
 
 
 def keypoint_errors(sample_set, estimator, renderer, scene, batch: int = 16):
     """(uv error (M, 9, 2) px, NaN where the estimate is invalid; true uv (M, 9, 2))."""
+    from squeeze_jax.camera import project
     from squeeze_jax.distill.collect import _true_T_C_E
 
     q, seeds = sample_set.q, sample_set.seeds
-    T_C_E = _true_T_C_E(q)
-    uv_true = _project(np.asarray(scene.K, float), np.asarray(scene.keypoints_E, float), T_C_E)
+    uv_true = np.asarray(project(scene.K, _true_T_C_E(q), scene.keypoints_E)[0], np.float64)
     err = np.full(uv_true.shape, np.nan)
     for i0 in range(0, len(q), batch):
         idx = range(i0, min(len(q), i0 + batch))

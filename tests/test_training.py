@@ -173,7 +173,7 @@ def test_env_batch_shards_over_two_forced_cpu_devices(full_run, tmp_path):
     """One chunk of ``CFG`` with its env batch split over two (forced) CPU devices equals
     the same chunk on one device. The one-device reference runs here, where ``full_run``
     has compiled it; the subprocess compiles only the sharded program."""
-    env, fns, run_chunk = training.build(CFG)
+    _, fns, run_chunk = training.build(CFG)
     ref, _ = run_chunk(fns.init(jax.random.PRNGKey(CFG.seed)))
     code = f"""
 import json, jax, numpy as np
@@ -181,7 +181,7 @@ from squeeze_jax import training
 from squeeze_jax.sharding import shard_training_state
 assert len(jax.devices()) == 2
 cfg = training.config_from_dict(json.loads({json.dumps(training.config_to_dict(CFG))!r}))
-env, fns, run_chunk = training.build(cfg)
+_, fns, run_chunk = training.build(cfg)
 st = shard_training_state(fns.init(jax.random.PRNGKey(cfg.seed)), cfg.sac.num_envs)
 b, _ = run_chunk(st)
 assert len(b.obs.sharding.device_set) == 2, b.obs.sharding
