@@ -33,6 +33,7 @@ Reports are written atomically. A thin CLI over squeeze_jax.report.
 
   marker             cv2.aruco + cv2.solvePnP (IPPE_SQUARE); the default for marker models
   keypoint_cnn       the learned keypoint network + PnP (DOPE analogue); keypoint models
+  keypoint_cnn_tta   keypoint_cnn averaged over 16 one-pixel shifts of its fine window
   keypoint_cnn_rgbd  keypoint_cnn refined by ICP on the depth image (DenseFusion analogue);
                      depth models
   module:function    your own estimate(frame, scene) -> (T_C_E_hat, valid)
@@ -138,7 +139,7 @@ def _parser():
         "--keypoint-weights",
         type=Path,
         default=None,
-        help="with --image-estimator keypoint_cnn[_rgbd]: the network file (default: the "
+        help="with --image-estimator keypoint_cnn[_tta|_rgbd]: the network file (default: the "
         "shipped models/keypoint_cnn/keypoint_net.msgpack)",
     )
     ap.add_argument(
@@ -298,6 +299,8 @@ def main(argv=None) -> int:
 _PIPELINES = {
     "marker": "MuJoCo offscreen renderer + cv2.aruco + cv2.solvePnP (IPPE_SQUARE)",
     "keypoint_cnn": "MuJoCo offscreen renderer + the keypoint network + PnP",
+    "keypoint_cnn_tta": "MuJoCo offscreen renderer + the keypoint network averaged over 16 "
+    "window shifts + PnP",
     "keypoint_cnn_rgbd": "MuJoCo offscreen renderer (RGB-D) + the keypoint network + PnP + "
     "ICP on the depth (small_gicp)",
 }
@@ -306,6 +309,9 @@ _PIPELINE_TEXT = {
     "SOLVEPNP_IPPE_SQUARE.",
     "keypoint_cnn": "the learned two-stage keypoint network (models/keypoint_cnn) reads the 9 "
     "keypoints of the gripper's box off the RGB image, then our PnP (solvers.pnp).",
+    "keypoint_cnn_tta": "the learned two-stage keypoint network (models/keypoint_cnn) reads "
+    "the 9 keypoints off 16 fine windows offset by 0-3 px and averages them (test-time "
+    "shift averaging), then our PnP (solvers.pnp).",
     "keypoint_cnn_rgbd": "the keypoint network's PnP pose, refined by ICP of the gripper's "
     "model points against the depth image (small_gicp).",
 }

@@ -105,6 +105,44 @@ def test_forward_pass_batched_jit_and_not(scene, est, nominal):
     np.testing.assert_allclose(one[0], uv[:1], atol=1e-3)
 
 
+def _fine_at(w, rgb, origin):
+    """The fine stage on the window at integer ``origin`` (x0, y0), cut and 2x block-meaned
+    in numpy (zero outside the frame): keypoints in full-resolution pixels."""
+    pad = network.FINE_WINDOW
+    padded = np.pad(rgb, ((pad, pad), (pad, pad), (0, 0)))
+    x0, y0 = (int(v) + pad for v in origin)
+    win = padded[y0 : y0 + network.FINE_WINDOW, x0 : x0 + network.FINE_WINDOW].astype(np.float64)
+    crop = np.clip(np.round(win.reshape(96, 2, 96, 2, 3).mean(axis=(1, 3))), 0, 255)
+    logits = w.nets[1].apply(w.fine, jnp.asarray(crop, jnp.uint8)[None])[0]
+    cells, conf = network.decode(logits)
+    return np.asarray(origin, np.float64) + 4.0 * (np.asarray(cells) + 0.5) - 0.5, np.asarray(conf)
+
+
+def test_shift_averaging_is_the_mean_over_shifted_windows(scene, est, nominal):
+    _, frame, _ = nominal
+    rgb = frame.rgb
+    uv1, conf1, _, center = (x[0] for x in est.forward(rgb[None]))
+    origin = np.round(center - (network.FINE_WINDOW - 1) / 2.0).astype(int)
+    # The oracle reproduces the single-window pass ...
+    uv, conf = _fine_at(est.weights, rgb, origin)
+    np.testing.assert_allclose(uv, uv1, atol=1e-3)
+    np.testing.assert_allclose(conf, conf1, atol=1e-4)
+    # ... and shifts=2 is the mean over the four windows offset by (-0 or +1 px)^2.
+    offsets = keypoints.shift_offsets(2)
+    np.testing.assert_array_equal(offsets, [[0, 0], [1, 0], [0, 1], [1, 1]])
+    ref = [_fine_at(est.weights, rgb, origin + d) for d in offsets]
+    uv_ref = np.mean([r[0] for r in ref], 0)
+    conf_ref = np.mean([r[1] for r in ref], 0)
+    assert np.abs(uv_ref - uv1).max() > 1e-3  # the shifted windows do read differently
+    est2 = keypoints.KeypointEstimator(est.weights, shifts=2)
+    uv2, conf2, _, center2 = (x[0] for x in est2.forward(rgb[None]))  # jitted
+    np.testing.assert_allclose(center2, center, atol=1e-4)
+    np.testing.assert_allclose(uv2, uv_ref, atol=1e-3)
+    np.testing.assert_allclose(conf2, conf_ref, atol=1e-4)
+    with pytest.raises(ValueError, match="shifts"):
+        keypoints.KeypointEstimator(est.weights, shifts=0)
+
+
 def test_training_lowers_the_loss_on_a_tiny_set():
     _gl_or_skip()
     from squeeze_jax.perception import dataset
@@ -227,10 +265,18 @@ def test_weights_round_trip_and_size(tmp_path):
 
 
 def test_image_estimators_by_name(scene):
-    assert set(sj.perception.IMAGE_ESTIMATORS) == {"marker", "keypoint_cnn", "keypoint_cnn_rgbd"}
+    assert set(sj.perception.IMAGE_ESTIMATORS) == {
+        "marker",
+        "keypoint_cnn",
+        "keypoint_cnn_tta",
+        "keypoint_cnn_rgbd",
+    }
     for name in sj.perception.IMAGE_ESTIMATORS:
         f = sj.perception.image_estimator(name)
         assert callable(f) and f.name == name
+    tta = sj.perception.image_estimator("keypoint_cnn_tta")
+    assert tta.shifts == 4 and not tta.needs_depth
+    assert sj.perception.image_estimator("keypoint_cnn").shifts == 1
     with pytest.raises(ValueError, match="name"):
         sj.perception.image_estimator("dope")
     with pytest.raises(ValueError, match="unknown"):

@@ -18,7 +18,12 @@ from squeeze_jax.distill import plan
 __all__ = ["Job", "plan_jobs", "run", "FAMILY_OF", "collect_all"]
 
 # The jitted family whose action steps and agent recipe a registered estimator takes.
-FAMILY_OF = {"marker": "marker", "keypoint_cnn": "keypoint", "keypoint_cnn_rgbd": "depth"}
+FAMILY_OF = {
+    "marker": "marker",
+    "keypoint_cnn": "keypoint",
+    "keypoint_cnn_tta": "keypoint",
+    "keypoint_cnn_rgbd": "depth",
+}
 
 
 @dataclasses.dataclass

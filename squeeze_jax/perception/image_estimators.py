@@ -3,12 +3,15 @@
 An image estimator is a plain callable on one camera frame,
 ``estimate(frame, scene) -> (T_C_E_hat, valid)`` (``frame`` as ``Renderer.render`` returns
 it), with ``detect(frame, scene)`` giving the same estimate with what it read off the image
-(points for overlays, a ``reason`` when invalid). Three are registered:
+(points for overlays, a ``reason`` when invalid). Four are registered:
 
 =====================  ==================================================================
 ``marker``             cv2.aruco + IPPE_SQUARE PnP on the 20 cm plate (``aruco``)
 ``keypoint_cnn``       the learned two-stage keypoint network + our PnP (``keypoints``), the
                        DOPE analogue; RGB only
+``keypoint_cnn_tta``   ``keypoint_cnn`` with test-time shift averaging: the fine stage reads
+                       16 windows offset by 0-3 px and averages the keypoints, so its error
+                       is smoother in the pose (``keypoints.predict``)
 ``keypoint_cnn_rgbd``  ``keypoint_cnn``'s pose refined by ICP of the gripper's model points
                        against the depth image (``rgbd``, small_gicp), the DenseFusion
                        analogue
@@ -45,7 +48,8 @@ __all__ = [
     "image_estimator",
 ]
 
-IMAGE_ESTIMATORS = ("marker", "keypoint_cnn", "keypoint_cnn_rgbd")
+IMAGE_ESTIMATORS = ("marker", "keypoint_cnn", "keypoint_cnn_tta", "keypoint_cnn_rgbd")
+TTA_SHIFTS = 4  # keypoint_cnn_tta: 4 x 4 window offsets
 
 
 def _rgb(frame):
@@ -133,19 +137,24 @@ def image_estimator(name: str, **kwargs):
 
     ``kwargs`` go to its constructor: ``MarkerImageEstimator`` for ``marker``;
     ``KeypointEstimator`` (``weights=`` a path or ``KeypointWeights``, thresholds) for
-    ``keypoint_cnn``; for ``keypoint_cnn_rgbd``, ``weights=`` and the thresholds go to the
-    keypoint network and ``fallback=`` / ``refine_kwargs=`` to ``RGBDKeypointEstimator``.
+    ``keypoint_cnn`` and ``keypoint_cnn_tta``; for ``keypoint_cnn_rgbd``, ``weights=`` and
+    the thresholds go to the keypoint network and ``fallback=`` / ``refine_kwargs=`` to
+    ``RGBDKeypointEstimator``.
     """
     if name == "marker":
         return MarkerImageEstimator(**kwargs)
-    if name in ("keypoint_cnn", "keypoint_cnn_rgbd"):
+    if name in ("keypoint_cnn", "keypoint_cnn_tta", "keypoint_cnn_rgbd"):
         from squeeze_jax.perception.keypoints import KeypointEstimator
 
         rgbd_kw = {k: kwargs.pop(k) for k in ("fallback", "refine_kwargs") if k in kwargs}
-        if name == "keypoint_cnn" and rgbd_kw:
-            raise ValueError(f"keypoint_cnn: unknown arguments {sorted(rgbd_kw)}")
+        if name != "keypoint_cnn_rgbd" and rgbd_kw:
+            raise ValueError(f"{name}: unknown arguments {sorted(rgbd_kw)}")
+        if name == "keypoint_cnn_tta":
+            kwargs = {"shifts": TTA_SHIFTS, "name": name, **kwargs}
         kp = KeypointEstimator(**kwargs)
-        return kp if name == "keypoint_cnn" else RGBDKeypointEstimator(kp, **rgbd_kw)
+        if name == "keypoint_cnn_tta":
+            kp.needs_depth = False  # RGB only; distill.py need not render depth for it
+        return RGBDKeypointEstimator(kp, **rgbd_kw) if name == "keypoint_cnn_rgbd" else kp
     raise ValueError(f"name: one of {IMAGE_ESTIMATORS}, got {name!r}")
 
 

@@ -151,7 +151,16 @@ def window_origin(center_xy):
     return jnp.round(center_xy - (net.FINE_WINDOW - 1) / 2.0).astype(jnp.int32)
 
 
-def _predict_one(w: KeypointWeights, rgb):
+def shift_offsets(shifts: int):
+    """(shifts**2, 2) integer window offsets {0..s-1}^2 in full-resolution pixels, centred
+    on (0, 0) (``shifts`` = 1: the single window)."""
+    if not isinstance(shifts, int) or isinstance(shifts, bool) or not 1 <= shifts <= 16:
+        raise ValueError(f"shifts: an int in 1..16, got {shifts!r}")
+    g = np.arange(shifts) - (shifts - 1) // 2
+    return np.stack(np.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2).astype(np.int32)
+
+
+def _predict_one(w: KeypointWeights, rgb, shifts: int = 1):
     coarse, fine = w.nets
     small = _block_mean(rgb, 4)
     logits_c = coarse.apply(w.coarse, small[None])[0]
@@ -161,33 +170,43 @@ def _predict_one(w: KeypointWeights, rgb):
     xy0 = window_origin(center)
     lo = -_PAD
     hi = jnp.array([FRAME_SHAPE[1], FRAME_SHAPE[0]]) - net.FINE_WINDOW + _PAD
-    xy0 = jnp.clip(xy0, lo, hi)
     padded = jnp.pad(rgb, ((_PAD, _PAD), (_PAD, _PAD), (0, 0)))
-    win = jax.lax.dynamic_slice(
-        padded, (xy0[1] + _PAD, xy0[0] + _PAD, 0), (net.FINE_WINDOW, net.FINE_WINDOW, 3)
-    )
-    crop = _block_mean(win, net.FINE_WINDOW // net.FINE_IN)
-    logits_f = fine.apply(w.fine, crop[None])[0]
-    kp_cells, conf = net.decode(logits_f)
-    uv = xy0.astype(jnp.float32) + net.FINE_STRIDE * (kp_cells + 0.5) - 0.5
-    return uv, conf, c_conf, center
+
+    def crop(offset):
+        o = jnp.clip(xy0 + offset, lo, hi)
+        win = jax.lax.dynamic_slice(
+            padded, (o[1] + _PAD, o[0] + _PAD, 0), (net.FINE_WINDOW, net.FINE_WINDOW, 3)
+        )
+        return _block_mean(win, net.FINE_WINDOW // net.FINE_IN), o
+
+    crops, origins = jax.vmap(crop)(jnp.asarray(shift_offsets(shifts)))
+    logits_f = fine.apply(w.fine, crops)
+    kp_cells, conf = net.decode(logits_f)  # (n, 9, 2), (n, 9)
+    uv = origins[:, None, :].astype(jnp.float32) + net.FINE_STRIDE * (kp_cells + 0.5) - 0.5
+    return jnp.mean(uv, 0), jnp.mean(conf, 0), c_conf, center
 
 
-def predict(w: KeypointWeights, rgb):
+def predict(w: KeypointWeights, rgb, shifts: int = 1):
     """The forward pass on a batch of frames (jittable; vmapped over the batch).
 
     ``rgb``: (B, 480, 640, 3) uint8. Returns ``(uv (B, 9, 2), confidence (B, 9),
     coarse_confidence (B,), center (B, 2))``: keypoints in full-resolution pixels (OpenCV
     convention), the belief mass at each keypoint's peak, and the centroid belief mass and
     position of the coarse stage.
+
+    ``shifts`` = s > 1 is test-time shift averaging: the fine stage reads s x s windows
+    offset by whole pixels (``shift_offsets``) and the keypoints and confidences are their
+    means. A strided network is not shift-equivariant below its stride, so its error jumps
+    as the image moves by a pixel; averaging over the phases of the 2x block mean and the
+    4-px map cells (s = 4) smooths that (``examples/keypoint_error_roughness.py``).
     """
-    return jax.vmap(lambda im: _predict_one(w, im))(rgb)
+    return jax.vmap(lambda im: _predict_one(w, im, shifts))(rgb)
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3))
-def _forward(coarse, fine, coarse_width, fine_width, rgb):
+@functools.partial(jax.jit, static_argnums=(2, 3, 4))
+def _forward(coarse, fine, coarse_width, fine_width, shifts, rgb):
     """``predict``, compiled once per architecture and shared by every estimator."""
-    return predict(KeypointWeights(coarse, fine, coarse_width, fine_width), rgb)
+    return predict(KeypointWeights(coarse, fine, coarse_width, fine_width), rgb, shifts)
 
 
 def _check_frame_rgb(frame) -> np.ndarray:
@@ -237,7 +256,8 @@ class KeypointEstimator:
     belief is below ``min_coarse_confidence`` (no gripper found), fewer than
     ``min_keypoints`` keypoints are confident, or PnP fails (reprojection rms above
     ``max_rms_px``, or no solution). ``weights``: a ``KeypointWeights``, a path, or None for
-    the shipped network.
+    the shipped network. ``shifts``: test-time shift averaging of the fine stage
+    (``predict``; 1 = off, the ``keypoint_cnn`` estimator; 4 = ``keypoint_cnn_tta``).
     """
 
     weights: Any = None
@@ -246,9 +266,11 @@ class KeypointEstimator:
     min_keypoints: int = 6
     max_rms_px: float = 8.0
     pnp_iters: int = 15
+    shifts: int = 1
     name: str = "keypoint_cnn"
 
     def __post_init__(self):
+        shift_offsets(self.shifts)  # validates
         if not isinstance(self.weights, KeypointWeights):
             self.weights = load_weights(self.weights)
 
@@ -258,7 +280,9 @@ class KeypointEstimator:
         if rgb.ndim != 4 or rgb.shape[1:] != FRAME_SHAPE or rgb.dtype != np.uint8:
             raise ValueError(f"rgb: uint8 (B, 480, 640, 3), got {rgb.dtype} {rgb.shape}")
         w = self.weights
-        out = _forward(w.coarse, w.fine, w.coarse_width, w.fine_width, jnp.asarray(rgb))
+        out = _forward(
+            w.coarse, w.fine, w.coarse_width, w.fine_width, self.shifts, jnp.asarray(rgb)
+        )
         return tuple(np.asarray(x) for x in out)
 
     def detect_batch(self, rgb, scene) -> list[KeypointDetection]:
