@@ -18,6 +18,11 @@ the step scale, which no smooth function of the pose fitted to ~30k poses resolv
 
     python examples/keypoint_error_roughness.py               # 901 s on a 2-core CPU
     python examples/keypoint_error_roughness.py --heldout 60 --move-starts 8   # 89 s
+
+``--estimator keypoint_cnn_tta`` measures the same for the network averaged over 16 window
+shifts (test-time shift averaging, ``keypoints.predict``): with ``--heldout 60
+--move-starts 8`` (85 s) its errors change by 0.17-0.60 px rms under one move, against
+0.30-1.51 px for the network alone (docs/distill.md).
 """
 
 from __future__ import annotations
@@ -62,6 +67,12 @@ def main(argv=None) -> None:
     ap.add_argument("--heldout", type=int, default=1000, help="held-out poses (1000)")
     ap.add_argument("--move-starts", type=int, default=150, help="episode starts (150)")
     ap.add_argument(
+        "--estimator",
+        default="keypoint_cnn",
+        choices=("keypoint_cnn", "keypoint_cnn_tta"),
+        help="the network alone, or averaged over 16 window shifts (keypoint_cnn)",
+    )
+    ap.add_argument(
         "--gross-px", type=float, default=8.0, help="keypoint errors above this are left out (8)"
     )
     args = ap.parse_args(argv)
@@ -73,7 +84,7 @@ def main(argv=None) -> None:
     from squeeze_jax.scene import load_scene
 
     scene = load_scene()
-    est = image_estimator("keypoint_cnn")
+    est = image_estimator(args.estimator)
     step = tuple(float(x) for x in FAMILIES["keypoint"][1:])
     renderer = Renderer(scene, marker=False)
     t0 = time.time()
