@@ -36,7 +36,7 @@ def parser() -> argparse.ArgumentParser:
         nargs="+",
         required=True,
         metavar="NAME|module:function",
-        help="marker, keypoint_cnn, keypoint_cnn_rgbd, or module:function with "
+        help="marker, keypoint_cnn, keypoint_cnn_tta, keypoint_cnn_rgbd, or module:function with "
         "estimate(frame, scene) -> (T_C_E_hat, valid)",
     )
     ap.add_argument("--out", type=Path, required=True, help="output folder")
@@ -57,7 +57,8 @@ def parser() -> argparse.ArgumentParser:
         "--family",
         default=None,
         help="estimator family whose action steps and agent recipe the surrogate uses "
-        "(default: marker for marker, keypoint for keypoint_cnn, depth otherwise)",
+        "(default: marker for marker, keypoint for keypoint_cnn and keypoint_cnn_tta, depth "
+        "otherwise)",
     )
     ap.add_argument(
         "--along",

@@ -139,8 +139,10 @@ def test_shift_averaging_is_the_mean_over_shifted_windows(scene, est, nominal):
     np.testing.assert_allclose(center2, center, atol=1e-4)
     np.testing.assert_allclose(uv2, uv_ref, atol=1e-3)
     np.testing.assert_allclose(conf2, conf_ref, atol=1e-4)
-    with pytest.raises(ValueError, match="shifts"):
-        keypoints.KeypointEstimator(est.weights, shifts=0)
+    for bad in (0, 17, 2.0, True):
+        with pytest.raises(ValueError, match="shifts"):
+            keypoints.KeypointEstimator(est.weights, shifts=bad)
+    assert keypoints.KeypointEstimator(est.weights, shifts=np.int64(2)).shifts == 2
 
 
 def test_training_lowers_the_loss_on_a_tiny_set():

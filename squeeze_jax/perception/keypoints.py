@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import numbers
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -154,8 +155,11 @@ def window_origin(center_xy):
 def shift_offsets(shifts: int):
     """(shifts**2, 2) integer window offsets {0..s-1}^2 in full-resolution pixels, centred
     on (0, 0) (``shifts`` = 1: the single window)."""
-    if not isinstance(shifts, int) or isinstance(shifts, bool) or not 1 <= shifts <= 16:
+    if not isinstance(shifts, numbers.Integral) or isinstance(shifts, bool):
         raise ValueError(f"shifts: an int in 1..16, got {shifts!r}")
+    if not 1 <= shifts <= 16:
+        raise ValueError(f"shifts: an int in 1..16, got {shifts!r}")
+    shifts = int(shifts)
     g = np.arange(shifts) - (shifts - 1) // 2
     return np.stack(np.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2).astype(np.int32)
 
@@ -271,6 +275,7 @@ class KeypointEstimator:
 
     def __post_init__(self):
         shift_offsets(self.shifts)  # validates
+        self.shifts = int(self.shifts)  # a static argument of the compiled forward pass
         if not isinstance(self.weights, KeypointWeights):
             self.weights = load_weights(self.weights)
 
