@@ -22,7 +22,8 @@ the step scale, which no smooth function of the pose fitted to ~30k poses resolv
 ``--estimator keypoint_cnn_tta`` measures the same for the network averaged over 16 window
 shifts (test-time shift averaging, ``keypoints.predict``): with ``--heldout 60
 --move-starts 8`` (85 s) its errors change by 0.17-0.60 px rms under one move, against
-0.30-1.51 px for the network alone (docs/distill.md).
+0.30-1.51 px for the network alone; on the full sets (783 s) 0.18-0.63 px against 0.34-1.38
+(docs/distill.md).
 """
 
 from __future__ import annotations
