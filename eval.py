@@ -310,7 +310,7 @@ _PIPELINE_TEXT = {
     "keypoint_cnn": "the learned two-stage keypoint network (models/keypoint_cnn) reads the 9 "
     "keypoints of the gripper's box off the RGB image, then our PnP (solvers.pnp).",
     "keypoint_cnn_tta": "the learned two-stage keypoint network (models/keypoint_cnn) reads "
-    "the 9 keypoints off 16 fine windows offset by 0-3 px and averages them (test-time "
+    "the 9 keypoints off 16 fine windows offset by -1..+2 px and averages them (test-time "
     "shift averaging), then our PnP (solvers.pnp).",
     "keypoint_cnn_rgbd": "the keypoint network's PnP pose, refined by ICP of the gripper's "
     "model points against the depth image (small_gicp).",

@@ -10,7 +10,7 @@ it), with ``detect(frame, scene)`` giving the same estimate with what it read of
 ``keypoint_cnn``       the learned two-stage keypoint network + our PnP (``keypoints``), the
                        DOPE analogue; RGB only
 ``keypoint_cnn_tta``   ``keypoint_cnn`` with test-time shift averaging: the fine stage reads
-                       16 windows offset by 0-3 px and averages the keypoints, so its error
+                       16 windows offset by -1..+2 px and averages the keypoints, so its error
                        is smoother in the pose (``keypoints.predict``)
 ``keypoint_cnn_rgbd``  ``keypoint_cnn``'s pose refined by ICP of the gripper's model points
                        against the depth image (``rgbd``, small_gicp), the DenseFusion

@@ -153,14 +153,13 @@ def window_origin(center_xy):
 
 
 def shift_offsets(shifts: int):
-    """(shifts**2, 2) integer window offsets {0..s-1}^2 in full-resolution pixels, centred
-    on (0, 0) (``shifts`` = 1: the single window)."""
-    if not isinstance(shifts, numbers.Integral) or isinstance(shifts, bool):
+    """(shifts**2, 2) integer window offsets in full-resolution pixels: the s x s grid of
+    one-pixel steps around (0, 0), -(s-1)//2 .. s//2 per axis (s = 4: -1..2; s = 1: the
+    single window)."""
+    ok = isinstance(shifts, numbers.Integral) and not isinstance(shifts, bool)
+    if not ok or not 1 <= shifts <= 16:
         raise ValueError(f"shifts: an int in 1..16, got {shifts!r}")
-    if not 1 <= shifts <= 16:
-        raise ValueError(f"shifts: an int in 1..16, got {shifts!r}")
-    shifts = int(shifts)
-    g = np.arange(shifts) - (shifts - 1) // 2
+    g = np.arange(int(shifts)) - (int(shifts) - 1) // 2
     return np.stack(np.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2).astype(np.int32)
 
 
