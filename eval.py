@@ -156,6 +156,23 @@ def _parser():
     return ap
 
 
+def evaluation_env_config(cfg):
+    """The environment an agent is evaluated in: its training one, except that an agent
+    trained on a distilled surrogate's systematic field alone (``noise`` / ``failures``
+    scaled) is evaluated on the surrogate as fitted, so that its episodes (whose resets
+    redraw invalid estimates) and estimates are every agent's on that surrogate. Returns
+    (config, the scales dropped)."""
+    import dataclasses
+
+    if cfg.estimator != "distilled":
+        return cfg, {}
+    p = dict(cfg.estimator_params)
+    scaled = {k: p.pop(k) for k in ("noise", "failures") if k in p}
+    if not scaled:
+        return cfg, {}
+    return dataclasses.replace(cfg, estimator_params=tuple(sorted(p.items()))), scaled
+
+
 def _parse_params(ap, items):
     out = {}
     for it in items:
@@ -204,6 +221,13 @@ def main(argv=None) -> int:
         print(f"eval.py: error: {e}", file=sys.stderr)
         return 2
     env_cfg = policy.config.env
+    env_cfg, scaled = evaluation_env_config(env_cfg)
+    if scaled:
+        print(
+            f"{args.model}: trained on the surrogate with {scaled}; evaluated on it as "
+            "fitted (give --estimator-param to override)",
+            flush=True,
+        )
     if args.estimator is not None and args.estimator != env_cfg.estimator:
         print(
             f"eval.py: error: {args.model} was trained with the {env_cfg.estimator!r} "
@@ -443,7 +467,7 @@ def _rendered(args, argv, policy, env, out) -> int:
         "",
         f"Every estimate comes from a rendered 640x480 image ({backend} backend, "
         f"colour noise σ {est.color_sigma}): {_PIPELINE_TEXT.get(name, name + '.')} "
-        f"The agent was trained with the {_trained_on(env.config)} only. Valid estimates: "
+        f"The agent was trained with the {_trained_on(policy.config.env)} only. Valid estimates: "
         f"{100 * meta['valid_initial']:.1f} % at the initial poses, "
         f"{100 * meta['valid_final']:.1f} % at the agent's final poses.",
     ]
@@ -458,7 +482,11 @@ def _rendered(args, argv, policy, env, out) -> int:
 def _trained_on(cfg) -> str:
     p = dict(cfg.estimator_params)
     if cfg.estimator == "distilled":
-        return f"surrogate distilled from the real estimator ({p['path']})"
+        what = "surrogate"
+        if p.get("noise", 1.0) == 0 and p.get("failures", 1.0) == 0:
+            what = "systematic field of the surrogate"
+        reward = "" if cfg.reward == "paper" else f", {cfg.reward} reward,"
+        return f"{what} distilled from the real estimator ({p['path']}{reward})"
     if cfg.estimator == "rendered":
         return f"real estimator {p['image_estimator']!r} on rendered images in the loop"
     return f"jitted {cfg.estimator!r} surrogate"

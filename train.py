@@ -140,6 +140,13 @@ def parser() -> argparse.ArgumentParser:
         "workspace or the base origin, carried by the estimated calibration "
         "(see EnvConfig.reward_points; default: the preset's)",
     )
+    ap.add_argument(
+        "--reward",
+        choices=["paper", "log_ratio"],
+        default=None,
+        help="paper: Eq. 2-3's discrete reward at the stop; log_ratio: every move earns "
+        "log(ADD before / after) (see EnvConfig.reward; default: the preset's)",
+    )
     g = ap.add_argument_group("SAC-Discrete")
     g.add_argument(
         "--preset",
@@ -215,6 +222,8 @@ def apply_preset(args) -> None:
         args.steps = p["steps"]
     if args.updates_per_step is None:
         args.updates_per_step = p["updates_per_step"]
+    if args.reward is None:
+        args.reward = p.get("reward", "paper")
     if args.reward_points is None:
         rp = p["reward_points"]
         args.reward_points = rp if isinstance(rp, str) else rp(family_of_args(args))
@@ -262,6 +271,7 @@ def config_from_args(args):
         max_steps=args.max_steps,
         include_step=not args.no_step_index,
         reward_points=args.reward_points,
+        reward=args.reward,
     )
     s = sac.SACConfig(
         total_env_steps=args.steps,

@@ -37,7 +37,7 @@ from squeeze_jax.env import Env, EnvConfig, EnvState, make_env
 from squeeze_jax.handeye import calibrate_multi, hand_eye
 from squeeze_jax.kinematics import IKResult, fk, fk_marker, fk_mjx, ik, jacobian
 from squeeze_jax.metrics import add, pose_error
-from squeeze_jax.reward import reward
+from squeeze_jax.reward import log_ratio_reward, reward
 from squeeze_jax.sampling import PAPER_RANGES, PoseRanges, sample_initial, sample_pose6
 from squeeze_jax.scene import JOINT_NAMES, Q_HOME, Scene, load_scene
 from squeeze_jax.stats import add_auc, summary
@@ -86,6 +86,7 @@ __all__ = [
     "add",
     "pose_error",
     "reward",
+    "log_ratio_reward",
     "calibrate",
     "calibrate_multi",
     "deploy",

@@ -53,6 +53,7 @@ from squeeze_jax import estimators as estimators_lib
 from squeeze_jax import kinematics, sampling, se3, validity
 from squeeze_jax._checks import check_finite, finite_p, is_concrete
 from squeeze_jax.metrics import _add
+from squeeze_jax.reward import log_ratio_reward
 from squeeze_jax.reward import reward as reward_fn
 from squeeze_jax.scene import Scene, load_scene
 
@@ -109,6 +110,11 @@ class EnvConfig:
       works, so rotation errors count with their lever arm, as they do in εt. "base": the
       single point at the base origin, so the reward's ADD is the hand-eye translation
       error εt of the single-pose calibration itself.
+    reward: "paper" (Eq. 2-3: 0 for a move, the discrete 8/4/2/1 of ADD_n against ADD_0 at
+      the stop, -1 for a stop as the first action) or "log_ratio" (our extension): every
+      move earns log(ADD_before / ADD_after), clipped to ±``reward.LOG_RATIO_CLIP`` (2),
+      and a stop 0, so an episode's return telescopes to log(ADD_0 / ADD_n): it pays for
+      how much the error fell, not only whether it fell, and at the move that did it.
     cell: a cell file (``sj.load_cell``) whose scene the env runs in; None: the shipped
       Gen3 Lite scene. ``ranges`` and the step sizes are not taken from it here (train.py
       copies them into the config, so the config says what ran).
@@ -132,6 +138,7 @@ class EnvConfig:
     obs_ref_rpy_R: tuple = (0.0, _PI, 0.0)
     obs_ref_rpy_C: tuple = (0.0, 0.0, _PI)
     reward_points: str = "end_effector"
+    reward: str = "paper"
     cell: str | None = None
     kinematics: str = "chain"
 
@@ -142,6 +149,8 @@ class EnvConfig:
             raise ValueError(
                 f"reward_points: 'end_effector', 'workspace' or 'base', got {self.reward_points!r}"
             )
+        if self.reward not in ("paper", "log_ratio"):
+            raise ValueError(f"reward: 'paper' or 'log_ratio', got {self.reward!r}")
         if self.rotation_mode not in ("euler", "base"):
             raise ValueError(f"rotation_mode: 'euler' or 'base', got {self.rotation_mode!r}")
         if self.max_steps < 1:
@@ -460,7 +469,11 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
         est_valid = jnp.where(moved, ok_new, state.est_valid)
         add_n = jnp.where(moved, add_new, state.add_n)
         n = state.n + 1
-        r = jnp.where(is_stop, reward_fn(add_n, state.add_0, n), 0.0).astype(jnp.float32)
+        if cfg.reward == "paper":
+            r = jnp.where(is_stop, reward_fn(add_n, state.add_0, n), 0.0)
+        else:
+            r = jnp.where(moved, log_ratio_reward(state.add_n, add_n), 0.0)
+        r = r.astype(jnp.float32)
         truncated = (n >= cfg.max_steps) & ~is_stop
         terminated = is_stop | (truncated & limit_is_terminal)
         new = EnvState(

@@ -452,9 +452,13 @@ def _make_distilled(seed: int, params: dict) -> Estimator:
     if path is None:
         raise ValueError("path: make('distilled', path=DIR) needs a folder written by distill.py")
     steps = {k: params.pop(k) for k in ("step_t", "step_r") if k in params}
+    scales = {k: params.pop(k) for k in ("noise", "failures") if k in params}
     if params:
-        raise ValueError(f"params: distilled takes path, step_t and step_r, not {sorted(params)}")
-    est = make_estimator(path, seed)
+        raise ValueError(
+            "params: distilled takes path, step_t, step_r, noise and failures, "
+            f"not {sorted(params)}"
+        )
+    est = make_estimator(path, seed, **scales)
     for k, v in steps.items():
         if not (np.isfinite(float(v)) and float(v) > 0):
             raise ValueError(f"params: {k} must be > 0, got {v}")
@@ -478,7 +482,9 @@ def family_of(name, params=()) -> str | None:
 def make(name: str, seed: int = 0, **params) -> Estimator:
     """Build an estimator of family ``name`` ("keypoint", "depth", "zero_shot", "marker"),
     or a distilled surrogate of an image estimator: ``make("distilled", path=DIR)`` with
-    ``DIR`` written by ``distill.py`` (``squeeze_jax.distill``).
+    ``DIR`` written by ``distill.py`` (``squeeze_jax.distill``); its ``noise`` and
+    ``failures`` (in [0, 1], default 1) scale the residual noise and the failure and invalid
+    probabilities (0 and 0: the systematic field alone, ``distill.surrogate``).
 
     ``seed`` selects the network instance (its bias fields); ``params`` override the
     family's physics parameters (see ``KeypointParams`` etc.) and ``step_t`` / ``step_r``

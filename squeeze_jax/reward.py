@@ -1,4 +1,4 @@
-"""The paper's terminal reward (Eq. 2-3)."""
+"""The paper's terminal reward (Eq. 2-3), and our dense log-ratio alternative."""
 
 from __future__ import annotations
 
@@ -7,7 +7,11 @@ import numpy as np
 
 from squeeze_jax._checks import as_array, check_finite, concrete_numpy
 
-__all__ = ["reward", "discrete_reward"]
+__all__ = ["reward", "discrete_reward", "log_ratio_reward", "LOG_RATIO_CLIP"]
+
+# The log-ratio reward's bound: a move that changes the ADD by more than e^2 (7.4x), or into
+# or out of an invalid estimate, earns ±2.
+LOG_RATIO_CLIP = 2.0
 
 
 def discrete_reward(add_n, add_0):
@@ -35,3 +39,25 @@ def reward(add_n, add_0, n):
     check_finite("n", n)
     n = jnp.asarray(n)
     return jnp.where(n <= 1, -1.0, discrete_reward(add_n, add_0))
+
+
+def log_ratio_reward(add_before, add_after, clip: float = LOG_RATIO_CLIP):
+    """A move's dense reward: log(ADD_before / ADD_after), clipped to [-clip, clip].
+
+    Our extension of Eq. 2-3 (``EnvConfig(reward="log_ratio")``): summed over an episode it
+    telescopes to log(ADD_0 / ADD_n), so the return measures how much the error fell
+    (Eq. 2 pays 8 for any fall, however small). An invalid estimate's ADD is ``+inf``:
+    a move into one earns ``-clip``, out of one ``+clip``, between two 0. Broadcasts;
+    eagerly a NaN or negative ADD raises a ``ValueError``.
+    """
+    if not (np.isfinite(clip) and clip > 0):
+        raise ValueError(f"clip: must be a positive number, got {clip}")
+    for name, x in (("add_before", add_before), ("add_after", add_after)):
+        a = concrete_numpy(as_array(name, x))
+        if a is not None and (np.any(np.isnan(a)) or np.any(a < 0)):
+            raise ValueError(f"{name}: an ADD is >= 0 (an invalid estimate's is +inf)")
+    b, a = jnp.asarray(add_before), jnp.asarray(add_after)
+    tiny = jnp.finfo(jnp.result_type(b, a, jnp.float32)).tiny
+    r = jnp.log(jnp.maximum(b, tiny)) - jnp.log(jnp.maximum(a, tiny))
+    both_inf = jnp.isinf(b) & jnp.isinf(a)
+    return jnp.where(both_inf | jnp.isnan(r), 0.0, jnp.clip(r, -clip, clip))

@@ -9,6 +9,7 @@ and trace counts of the jitted surrogate.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from typing import NamedTuple
@@ -231,6 +232,30 @@ def test_distilled_estimator_jit_batched_chex(distilled, scene):
     assert np.median(dt) < 0.02
 
 
+def test_systematic_field_alone_is_the_mean_perturbation(distilled, scene):
+    """noise=0, failures=0: every estimate is T_C_E perturbed by the field μ, whatever the
+    key; the defaults keep the fitted draw (keys differ, estimates differ)."""
+    folder, _ = distilled
+    sur = M.load(folder)
+    q = np.asarray(sj.sample_initial(scene, jax.random.PRNGKey(11), 4).q)
+    mean = estimators.make("distilled", path=str(folder), noise=0.0, failures=0.0)
+    full = estimators.make("distilled", path=str(folder))
+    T_a, ok_a = mean(jax.random.PRNGKey(0), scene, q)
+    T_b, ok_b = mean(jax.random.PRNGKey(1), scene, q)
+    np.testing.assert_array_equal(np.asarray(T_a), np.asarray(T_b))
+    assert bool(np.all(ok_a)) and bool(np.all(ok_b))
+    T_C_E = np.asarray(scene.T_C_R @ jax.vmap(lambda qq: sj.fk(scene, qq))(jnp.asarray(q)))
+    mu = np.asarray(sur.predict(jnp.asarray(T_C_E, jnp.float32), jnp.asarray(q, jnp.float32))["mu"])
+    xi = M.errors_from_samples(T_C_E, np.asarray(T_a))  # scipy's rotation log
+    np.testing.assert_allclose(xi, mu, atol=2e-5)
+    F_a, _ = full(jax.random.PRNGKey(0), scene, q)
+    F_b, _ = full(jax.random.PRNGKey(1), scene, q)
+    assert np.abs(np.asarray(F_a) - np.asarray(F_b)).max() > 1e-5
+    for bad in ({"noise": 1.5}, {"failures": -0.1}, {"noise": "x"}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            estimators.make("distilled", path=str(folder), **bad)
+
+
 @pytest.fixture(scope="module")
 def stub_agent(distilled, tmp_path_factory):
     """A tiny agent trained by train.py on the stub's surrogate: (run folder, exit code)."""
@@ -428,6 +453,41 @@ def test_presets():
     a = train.parser().parse_args(["--estimator", "marker", "--steps", "500"])
     train.apply_preset(a)
     assert (a.steps, a.updates_per_step, a.reward_points) == (500, 2, "base")
+    assert a.reward == "paper"
+
+
+def test_systematic_field_recipe_trains_on_the_field_and_evaluates_on_the_fit(distilled):
+    """train.py's flags for the field recipe reach the config; eval.py evaluates such an
+    agent on the surrogate as fitted (same resets and estimates as any other agent)."""
+    import importlib.util
+    from pathlib import Path
+
+    import train
+
+    folder, _ = distilled
+    a = train.parser().parse_args(
+        [
+            "--estimator", "distilled", "--estimator-path", str(folder), "--reward", "log_ratio",
+            "--estimator-param", "noise=0", "--estimator-param", "failures=0",
+        ]
+    )  # fmt: skip
+    train.apply_preset(a)
+    cfg = train.config_from_args(a).env
+    assert cfg.reward == "log_ratio" and cfg.reward_points == "base"
+    assert dict(cfg.estimator_params) == {"path": str(folder), "noise": 0.0, "failures": 0.0}
+    est = estimators.make(cfg.estimator, **dict(cfg.estimator_params))
+    assert (est.params.noise, est.params.failures) == (0.0, 0.0)
+    sj.make_env(cfg)  # a valid configuration
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("eval_cli", root / "eval.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    ev, scaled = cli.evaluation_env_config(cfg)
+    assert scaled == {"noise": 0.0, "failures": 0.0}
+    assert ev.estimator_params == (("path", str(folder)),) and ev.reward == "log_ratio"
+    assert estimators.make(ev.estimator, **dict(ev.estimator_params)).params.noise == 1.0
+    plain = dataclasses.replace(cfg, estimator_params=(("path", str(folder)),))
+    assert cli.evaluation_env_config(plain) == (plain, {})
 
 
 # --------------------------------------------------------------------------- rendered

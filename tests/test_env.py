@@ -144,6 +144,36 @@ def test_continuous_rpy_picks_the_branch_near_the_reference():
     )
 
 
+def _pose_dependent_offset_estimator(key, scene, q):
+    """The truth shifted along the camera x axis by 1 cm + |x| + |y| of E in the camera:
+    the ADD is that shift, and a move across the view changes it."""
+    T, ok = _oracle_estimator(key, scene, q)
+    return T.at[0, 3].add(0.01 + jnp.abs(T[0, 3]) + jnp.abs(T[1, 3])), ok
+
+
+def test_log_ratio_reward_pays_each_move_and_telescopes(scene):
+    env = make_env(
+        EnvConfig(estimator=_pose_dependent_offset_estimator, reward="log_ratio", max_steps=4),
+        scene,
+    )
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    k = jax.random.PRNGKey(3)
+    s, _ = reset(k)
+    _, _, r, done, _ = step(k, s, STOP)
+    assert float(r) == 0.0 and bool(done)  # a stop earns nothing, even as the first action
+    total, adds = 0.0, [float(s.add_n)]
+    for a in (0, 0, 1):  # +x, +x, -x
+        s, _, r, done, info = step(k, s, a)
+        assert not bool(info["infeasible"])
+        adds.append(float(s.add_n))
+        np.testing.assert_allclose(float(r), np.log(adds[-2] / adds[-1]), rtol=1e-3, atol=1e-6)
+        total += float(r)
+    assert min(abs(np.log(a / b)) for a, b in zip(adds, adds[1:])) > 1e-3  # each changed it
+    _, _, r, done, _ = step(k, s, STOP)
+    assert float(r) == 0.0 and bool(done)
+    np.testing.assert_allclose(total, np.log(float(s.add_0) / adds[-1]), rtol=1e-3, atol=1e-6)
+
+
 def test_bad_configuration_fails_at_once():
     with pytest.raises(ValueError, match="estimator: unknown estimator 'dope'"):
         make_env(EnvConfig(estimator="dope"))
@@ -153,6 +183,8 @@ def test_bad_configuration_fails_at_once():
         make_env(EnvConfig(max_steps=0))
     with pytest.raises(ValueError, match="step_t"):
         make_env(EnvConfig(step_t=-0.1))
+    with pytest.raises(ValueError, match="reward: 'paper' or 'log_ratio'"):
+        make_env(EnvConfig(reward="dense"))
 
 
 def _rot_offset_estimator(key, scene, q):

@@ -79,6 +79,33 @@ def test_reward_table(mode):
     np.testing.assert_array_equal(f(0.01, add0, jnp.array([1, 2, 10])), [-1, 8, 8])
 
 
+@pytest.mark.parametrize("mode", MODES)
+def test_log_ratio_reward_values(mode):
+    f = MODES[mode](sj.log_ratio_reward)
+    before = jnp.array([0.02, 0.02, 0.02, 0.02, 0.02, jnp.inf, jnp.inf])
+    after = jnp.array([0.01, 0.02, 0.04, 1e-5, jnp.inf, 0.01, jnp.inf])
+    # log 2, 0, -log 2, log 2000 clipped to 2, into an invalid estimate -2, out of one +2,
+    # between two 0.
+    want = [np.log(2.0), 0.0, -np.log(2.0), 2.0, -2.0, 2.0, 0.0]
+    np.testing.assert_allclose(f(before, after), want, rtol=1e-6, atol=1e-7)
+    # An episode's moves telescope to log(ADD_0 / ADD_n).
+    adds = jnp.array([0.03, 0.021, 0.025, 0.012, 0.014])
+    total = jnp.sum(f(adds[:-1], adds[1:]))
+    np.testing.assert_allclose(total, np.log(0.03 / 0.014), rtol=1e-5)
+    assert float(sj.log_ratio_reward(0.02, 1e-5, clip=10.0)) == pytest.approx(np.log(2000.0))
+
+
+def test_log_ratio_reward_rejects_bad_input_and_flags_nan_inside_jit():
+    with pytest.raises(ValueError, match="add_after"):
+        sj.log_ratio_reward(0.01, np.nan)
+    with pytest.raises(ValueError, match="add_before"):
+        sj.log_ratio_reward(-0.01, 0.01)
+    with pytest.raises(ValueError, match="clip"):
+        sj.log_ratio_reward(0.01, 0.02, clip=0.0)
+    r = jax.jit(sj.log_ratio_reward)(jnp.array([jnp.nan, 0.01]), jnp.array([0.01, jnp.nan]))
+    np.testing.assert_array_equal(r, [0.0, 0.0])  # finite, never NaN
+
+
 def test_reward_rejects_nan_at_the_boundary():
     with pytest.raises(ValueError, match="add_n"):
         sj.reward(np.nan, 0.01, 2)

@@ -6,6 +6,13 @@ for the mixture at that pose, and draws: invalid with ``p_invalid``, else a gros
 with ``p_fail`` (ξ from the failure Gaussian), else ξ from the systematic field plus the
 residual noise; the estimate is ``T_C_E`` perturbed by ξ in the camera frame. The draws
 come from ``key`` only, so the same key gives the same estimate bit for bit.
+
+``noise`` and ``failures`` (both in [0, 1], default 1: the fitted estimator) scale the
+residual σ and the failure and invalid probabilities. ``noise=0, failures=0`` is the
+systematic field alone, every estimate ``T_C_E`` perturbed by ``μ(x)``: the mean of what the
+estimator does at a pose, a reward without the draw-to-draw noise that a learner would
+otherwise have to average out (``docs/distill.md``, "The systematic field as the training
+signal").
 """
 
 from __future__ import annotations
@@ -26,26 +33,33 @@ class DistilledParams:
     path: str
     spec: str  # the image estimator it was distilled from
     family: str  # whose action steps it takes
+    noise: float = 1.0  # scale of the residual σ
+    failures: float = 1.0  # scale of p_fail and p_invalid
 
 
-def sample_error(sur: M.Surrogate, key, T_C_E, q):
-    """One draw of (ξ (6,), valid ()) for one configuration."""
+def sample_error(sur: M.Surrogate, key, T_C_E, q, noise=1.0, failures=1.0):
+    """One draw of (ξ (6,), valid ()) for one configuration; ``noise`` scales the residual
+    (and the failure's) σ, ``failures`` the failure and invalid probabilities."""
     out = sur.predict(T_C_E, q)
     k1, k2, k3 = jax.random.split(key, 3)
-    fail = jax.random.uniform(k1) < out["p_fail"]
-    invalid = jax.random.uniform(k2) < out["p_invalid"]
+    fail = jax.random.uniform(k1) < failures * out["p_fail"]
+    invalid = jax.random.uniform(k2) < failures * out["p_invalid"]
     mu = jnp.where(fail, out["mu_f"], out["mu"])
     ls = jnp.where(fail, out["log_sigma_f"], out["log_sigma"])
-    xi = mu + jnp.exp(ls) * jax.random.normal(k3, (6,), mu.dtype)
+    xi = mu + noise * jnp.exp(ls) * jax.random.normal(k3, (6,), mu.dtype)
     return xi, ~invalid
 
 
-def make_estimator(path, seed: int = 0):
+def make_estimator(path, seed: int = 0, noise: float = 1.0, failures: float = 1.0):
     """The ``Estimator`` of the surrogate in folder ``path`` (``SurrogateError`` if it is
     missing or corrupt). ``seed`` is kept for the common signature; a distilled surrogate
-    has one error field, its estimator's."""
+    has one error field, its estimator's. ``noise``, ``failures``: see the module."""
     from squeeze_jax.estimators import Estimator, _se3_perturb
 
+    for name, v in (("noise", noise), ("failures", failures)):
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.0 <= float(v) <= 1.0):
+            raise ValueError(f"{name}: a scale in [0, 1], got {v!r}")
+    noise, failures = float(noise), float(failures)
     sur = M.load(path)
     cfg = sur.config
 
@@ -54,11 +68,13 @@ def make_estimator(path, seed: int = 0):
 
     def solve(scene, q, m):
         T_C_E = scene.T_C_R @ kinematics._fk(scene, q)
-        xi, valid = sample_error(sur, m["key"], T_C_E, q)
+        xi, valid = sample_error(sur, m["key"], T_C_E, q, noise, failures)
         xi = xi.astype(T_C_E.dtype)
         return _se3_perturb(T_C_E, xi[:3], xi[3:]), valid
 
-    p = DistilledParams(str(path), str(cfg.get("spec", "")), str(cfg.get("family", "depth")))
+    p = DistilledParams(
+        str(path), str(cfg.get("spec", "")), str(cfg.get("family", "depth")), noise, failures
+    )
     est = Estimator(
         "distilled", int(seed), p, float(cfg["step_t"]), float(cfg["step_r"]), measure, solve
     )
