@@ -485,7 +485,7 @@ def _trained_on(cfg) -> str:
         what = "surrogate"
         if p.get("noise", 1.0) == 0 and p.get("failures", 1.0) == 0:
             what = "systematic field of the surrogate"
-        reward = "" if cfg.reward == "paper" else f", {cfg.reward} reward,"
+        reward = "" if cfg.reward == "paper" else f"; {cfg.reward} reward"
         return f"{what} distilled from the real estimator ({p['path']}{reward})"
     if cfg.estimator == "rendered":
         return f"real estimator {p['image_estimator']!r} on rendered images in the loop"
