@@ -6,8 +6,9 @@ gives at the neighbour, and moves to the best one (it stops when no neighbour is
 better than where it is). It sees what an agent sees at test time and nothing more: the
 current estimate ``T_C_E_hat`` and the robot's own pose and joints; the neighbour's camera
 pose comes from the current single-pose calibration ``T_C_E_hat inv(T_R_E)`` and the
-kinematics, as the model-based baseline's does (``evaluation.make_model_based``). A failure
-or invalid estimate costs ``--fail-cost`` metres times its predicted probability.
+kinematics, as the model-based baseline's does (``evaluation.make_model_based``; both
+step with ``evaluation.greedy_neighbour``). A failure or invalid estimate costs
+``--fail-cost`` metres times its predicted probability.
 
 It runs beside the agent and random actions, on the surrogate itself and, with
 ``--render``, with the real estimator on rendered images, on the *validation* episodes
@@ -31,12 +32,9 @@ import numpy as np
 
 def make_planner(env, sur, fail_cost: float = 0.05):
     """``act(obs, key, state, env_key)``: greedy descent on the surrogate's predicted εt."""
-    import jax
-    import jax.numpy as jnp
-
+    from squeeze_jax import evaluation as E
     from squeeze_jax import se3
     from squeeze_jax.calibration import _calibrate
-    from squeeze_jax.env import STOP
     from squeeze_jax.estimators import _se3_perturb
     from squeeze_jax.metrics import _pose_error
 
@@ -50,16 +48,7 @@ def make_planner(env, sur, fail_cost: float = 0.05):
     def act(obs, key, state, env_key):
         T_C_R_hat = state.T_C_E_hat @ se3._inverse(state.T_R_E)
         here = predicted(T_C_R_hat, state.T_R_E, state.q)
-
-        def candidate(a):
-            m = env.move(state, a)
-            p = predicted(T_C_R_hat, m.T_R_E, m.q)
-            return jnp.where(m.moved & jnp.isfinite(p), p, jnp.inf)
-
-        scores = jax.vmap(candidate)(jnp.arange(STOP))
-        best = jnp.argmin(scores)
-        go = (scores[best] < here) & state.est_valid
-        return jnp.where(go, best, STOP).astype(jnp.int32)
+        return E.greedy_neighbour(env, state, lambda m: predicted(T_C_R_hat, m.T_R_E, m.q), here)
 
     return act
 

@@ -31,6 +31,7 @@ __all__ = [
     "gripper_add",
     "make_oracle",
     "make_model_based",
+    "greedy_neighbour",
     "predicted_add",
     "EVAL_SEED_OFFSET",
     "VALIDATION_SEED_OFFSET",
@@ -202,14 +203,26 @@ def make_model_based(env: Env, min_gain: float = 0.0) -> Callable:
         T_C_R_hat = state.T_C_E_hat @ se3._inverse(state.T_R_E)
         here = predicted_add(sc.K, state.T_C_E_hat, keypoints_E, sc.points_E)
 
-        def candidate(a):
-            m = env.move(state, a)
-            p = predicted_add(sc.K, T_C_R_hat @ m.T_R_E, keypoints_E, sc.points_E)
-            return jnp.where(m.moved & jnp.isfinite(p), p, jnp.inf)
+        def neighbour(m):
+            return predicted_add(sc.K, T_C_R_hat @ m.T_R_E, keypoints_E, sc.points_E)
 
-        pred = jax.vmap(candidate)(jnp.arange(STOP))
-        best = jnp.argmin(pred)
-        go = (pred[best] < (1.0 - min_gain) * here) & state.est_valid
-        return jnp.where(go, best, STOP).astype(jnp.int32)
+        return greedy_neighbour(env, state, neighbour, here, min_gain)
 
     return act
+
+
+def greedy_neighbour(env: Env, state, predict: Callable, here, min_gain: float = 0.0):
+    """The action of a greedy one-step planner: ``predict(move) -> score`` (lower is
+    better) for each of the 12 moves (``env.move``; refused ones and non-finite scores
+    never win), the best if it beats ``here`` by the relative ``min_gain`` and the current
+    estimate is valid, else the stop. For ``act(obs, key, state, env_key)`` functions."""
+
+    def candidate(a):
+        m = env.move(state, a)
+        p = predict(m)
+        return jnp.where(m.moved & jnp.isfinite(p), p, jnp.inf)
+
+    pred = jax.vmap(candidate)(jnp.arange(STOP))
+    best = jnp.argmin(pred)
+    go = (pred[best] < (1.0 - min_gain) * here) & state.est_valid
+    return jnp.where(go, best, STOP).astype(jnp.int32)
