@@ -34,7 +34,7 @@ from squeeze_jax.calibration import calibrate
 from squeeze_jax.cell import Cell, CellError, load_cell
 from squeeze_jax.deployment import deploy
 from squeeze_jax.env import Env, EnvConfig, EnvState, make_env
-from squeeze_jax.handeye import calibrate_multi, hand_eye
+from squeeze_jax.handeye import OPENCV_TSAI_PAIR_ANGLES, calibrate_multi, hand_eye
 from squeeze_jax.kinematics import IKResult, fk, fk_marker, fk_mjx, ik, jacobian
 from squeeze_jax.metrics import add, pose_error
 from squeeze_jax.reward import log_ratio_reward, reward
@@ -93,6 +93,7 @@ __all__ = [
     "summary",
     "add_auc",
     "hand_eye",
+    "OPENCV_TSAI_PAIR_ANGLES",
     "Env",
     "EnvConfig",
     "EnvState",

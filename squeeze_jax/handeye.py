@@ -54,6 +54,11 @@ Tsai, Horaud and Daniilidis then read each pair's marker-motion sign against a f
 sign-free estimate of R_X (andreff), so noise cannot flip one pair near 180 degrees
 against the rest (``_pair_signs``; ``tests/test_hand_eye.py`` has the recordings where
 that put an answer flagged valid 35-39 mm off).
+
+``pair_angles`` selects the pairs the AX = XB methods solve on (rotation and translation)
+by the angle both motions turn; the conditioning runs on the selected pairs.
+``OPENCV_TSAI_PAIR_ANGLES`` is OpenCV's selection for Tsai (since 4.10); the default reads
+every pair (docs/handeye.md measures both).
 """
 
 from __future__ import annotations
@@ -77,7 +82,7 @@ from squeeze_jax._checks import (
 )
 from squeeze_jax.solvers import _register_single
 
-__all__ = ["calibrate_multi", "hand_eye", "refine", "HAND_EYE_METHODS"]
+__all__ = ["calibrate_multi", "hand_eye", "refine", "HAND_EYE_METHODS", "OPENCV_TSAI_PAIR_ANGLES"]
 
 HAND_EYE_METHODS = ("tsai", "park", "horaud", "daniilidis", "andreff", "shah", "li")
 _MULTI_METHODS = ("points", "chordal")
@@ -102,6 +107,11 @@ _COND = {
 # ~eps of 180 deg (w = cos(angle / 2) ~ 0); such pairs get zero weight.
 _PAIR_SIGN = ("tsai", "park", "horaud", "daniilidis")
 _TSAI_COND = 1e-2  # eps * cond(N) above which Tsai's normal matrix is singular (R_X ~ 180 deg)
+# The pairs OpenCV's Tsai keeps (calibrateHandEye since 4.10): both motions' Tsai vectors
+# |P| = 2 sin(angle / 2) within [0.3, 1.7], i.e. angles within [17.25, 116.42] deg. Passed
+# as ``hand_eye(..., pair_angles=OPENCV_TSAI_PAIR_ANGLES)`` ours gives OpenCV's answer.
+OPENCV_TSAI_PAIR_ANGLES = (2.0 * float(np.arcsin(0.15)), 2.0 * float(np.arcsin(0.85)))
+_AXXB_METHODS = ("tsai", "park", "horaud", "daniilidis", "andreff")
 
 
 # --------------------------------------------------------------------------- #
@@ -240,10 +250,12 @@ def _gram(X, y=None):
     return G if y is None else (G, Xr.T @ y.reshape(-1))
 
 
-def _translation_ls(RA, tA, tB, RX):
-    """t_X minimising sum ||(R_A - I) t_X - (R_X t_B - t_A)||^2."""
+def _translation_ls(RA, tA, tB, RX, wt=None):
+    """t_X minimising sum ||(R_A - I) t_X - (R_X t_B - t_A)||^2 (pair weights ``wt``)."""
     C = RA - jnp.eye(3, dtype=RA.dtype)
     d = tB @ RX.T - tA
+    if wt is not None:
+        C, d = C * wt[:, None, None], d * wt[:, None]
     N, b = _gram(C, d)
     return _solve3(N, b)
 
@@ -303,7 +315,7 @@ def _rot_from_mrp2(P):
 # with ``ok`` its own conditioning test (True where it has none).
 
 
-def _tsai(RA, tA, RB, tB, w, sb=None):
+def _tsai(RA, tA, RB, tB, w, sb=None, wt=None):
     qa, qb = se3._matrix_to_quat(RA), se3._matrix_to_quat(RB)
     qb = qb if sb is None else qb * sb[:, None]
     Pg, Pc = 2 * qa[:, 1:], 2 * qb[:, 1:]
@@ -317,27 +329,27 @@ def _tsai(RA, tA, RB, tB, w, sb=None):
     # Tsai's own singularity: at R_X = 180 deg every Pg + Pc is parallel to its axis and N
     # is singular (the modified Rodrigues vector Pp = tan(θ/2) axis is infinite).
     ok = _eps(RA.dtype) * cond <= _TSAI_COND
-    return RX, _translation_ls(RA, tA, tB, RX), ok
+    return RX, _translation_ls(RA, tA, tB, RX, wt), ok
 
 
-def _park(RA, tA, RB, tB, w):
+def _park(RA, tA, RB, tB, w, wt=None):
     a, b = se3._log_so3(RA), se3._log_so3(RB)
     M = jnp.einsum("pa,pb->ab", b * w[:, None], a)  # sum beta alpha^T
     RX = se3._project_to_so3(M.T)
-    return RX, _translation_ls(RA, tA, tB, RX), jnp.array(True)
+    return RX, _translation_ls(RA, tA, tB, RX, wt), jnp.array(True)
 
 
-def _horaud(RA, tA, RB, tB, w, sb=None):
+def _horaud(RA, tA, RB, tB, w, sb=None, wt=None):
     qa, qb = se3._matrix_to_quat(RA), se3._matrix_to_quat(RB)
     qb = qb if sb is None else qb * sb[:, None]
     D = _quat_mul_L(qa * w[:, None]) - _quat_mul_R(qb * w[:, None])  # linear in (qa, qb)
     S = _gram(D)
     _, V = jnp.linalg.eigh(S)
     RX = se3._quat_to_matrix(V[:, 0])
-    return RX, _translation_ls(RA, tA, tB, RX), jnp.array(True)
+    return RX, _translation_ls(RA, tA, tB, RX, wt), jnp.array(True)
 
 
-def _andreff(RA, tA, RB, tB, w=None):
+def _andreff(RA, tA, RB, tB, w=None, wt=None):
     dt = RA.dtype
     P = RA.shape[0]
     eye3, eye9 = jnp.eye(3, dtype=dt), jnp.eye(9, dtype=dt)
@@ -345,8 +357,11 @@ def _andreff(RA, tA, RB, tB, w=None):
     top = jnp.concatenate([eye9 - kr, jnp.zeros((P, 9, 3), dt)], axis=-1)
     kt = jnp.einsum("ac,pd->pacd", eye3, tB).reshape(P, 3, 9)  # kron(I, t_B^T)
     bot = jnp.concatenate([kt, eye3 - RA], axis=-1)
-    A = jnp.concatenate([top, bot], axis=-2).reshape(P * 12, 12)
-    rhs = jnp.concatenate([jnp.zeros((P, 9), dt), tA], axis=-1).reshape(P * 12)
+    A = jnp.concatenate([top, bot], axis=-2)
+    rhs = jnp.concatenate([jnp.zeros((P, 9), dt), tA], axis=-1)
+    if wt is not None:  # each pair's 12 rows
+        A, rhs = A * wt[:, None, None], rhs * wt[:, None]
+    A, rhs = A.reshape(P * 12, 12), rhs.reshape(P * 12)
     x = jnp.linalg.solve(A.T @ A + 1e-300 * jnp.eye(12, dtype=dt), A.T @ rhs)
     R = x[:9].reshape(3, 3)
     det = se3._det3(R)
@@ -379,7 +394,7 @@ def _dual_quat(R, t):
     return q, qd
 
 
-def _daniilidis(RA, tA, RB, tB, w, sb=None):
+def _daniilidis(RA, tA, RB, tB, w, sb=None, wt=None):
     # Daniilidis Eq. 31 (as OpenCV): per pair the 6 vector rows
     # [a - b, [a + b]x, 0, 0; a' - b', [a' + b']x, a - b, [a + b]x] (q, q') = 0.
     a, ad = _dual_quat(RA, tA)
@@ -544,8 +559,16 @@ def _predicted_error(method, s1, L, eps):
     return c * eps * ((1.0 + L) / s1) ** 3
 
 
-def _conditioning(T_R_E, T_C_M, method):
-    """(w, ok, predicted error): the pair weights for the pair-sign methods and the flag of
+def _angle_keep(vA, vB, pair_angles):
+    """Pairs whose hand and marker motions both turn by an angle within ``pair_angles``
+    (lo, hi) rad, read off |v| = 2 sin(angle / 2) (Tsai's |P|, as OpenCV reads it)."""
+    lo, hi = (2.0 * np.sin(a / 2.0) for a in pair_angles)
+    nA, nB = jnp.linalg.norm(vA, axis=-1), jnp.linalg.norm(vB, axis=-1)
+    return (nA >= lo) & (nB >= lo) & (nA <= hi) & (nB <= hi)
+
+
+def _conditioning(T_R_E, T_C_M, method, pair_angles=None):
+    """(w, ok, predicted error): the pair weights (0 for a pair left out) and the flag of
     the motion set's conditioning for ``method`` (see the module docstring)."""
     dt = T_R_E.dtype
     eps = _eps(dt)
@@ -555,6 +578,9 @@ def _conditioning(T_R_E, T_C_M, method):
         keep = (jnp.abs(wA) > eps**0.5) & (jnp.abs(wB) > eps**0.5)
     else:
         keep = None
+    if pair_angles is not None:
+        sel = _angle_keep(vA, vB, pair_angles)
+        keep = sel if keep is None else keep & sel
     sA = _spread(vA, keep)
     sB = _spread(_after(vB, sA), keep)
     s1 = jnp.minimum(sA[0], sB[0])
@@ -566,9 +592,10 @@ def _conditioning(T_R_E, T_C_M, method):
     return _after(w, sB), ok, err
 
 
-def _hand_eye_single(T_R_E, T_C_M, method, raw=False):
+def _hand_eye_single(T_R_E, T_C_M, method, raw=False, pair_angles=None):
     """One problem: (T_C_R, T_E_M, valid), or with ``raw`` the unmasked answer, the flag
-    and the predicted error (for benchmarks/hand_eye_conditioning.py)."""
+    and the predicted error (for benchmarks/hand_eye_conditioning.py). ``pair_angles``
+    (lo, hi) rad: only the pairs within it enter the solve (rotation and translation)."""
     dt = T_R_E.dtype
     K = T_R_E.shape[0]
     eye = jnp.eye(4, dtype=dt)
@@ -576,16 +603,20 @@ def _hand_eye_single(T_R_E, T_C_M, method, raw=False):
         return eye, eye, jnp.array(False)
     ok_in = _rigid(T_R_E) & _rigid(T_C_M)
     T_R_E, T_C_M = _sanitize_T(T_R_E), _sanitize_T(T_C_M)
-    w, ok, err = _conditioning(T_R_E, T_C_M, method)
+    w, ok, err = _conditioning(T_R_E, T_C_M, method, pair_angles)
     ok = ok & ok_in
     T_R_E, T_C_M = _after((T_R_E, T_C_M), ok)
     if method in _AXXB:
         RA, tA = _rel(T_R_E)
         RB, tB = _rel(T_C_M)
+        # The selected pairs also weigh the translation; without a selection it reads
+        # every pair, as before (bit for bit).
+        wt = None if pair_angles is None else w
         if method in _QUAT_SIGN:
-            RX, tX, ok_m = _AXXB[method](RA, tA, RB, tB, w, _pair_signs(RA, tA, RB, tB))
+            sb = _pair_signs(RA, tA, RB, tB)
+            RX, tX, ok_m = _AXXB[method](RA, tA, RB, tB, w, sb, wt=wt)
         else:
-            RX, tX, ok_m = _AXXB[method](RA, tA, RB, tB, w)
+            RX, tX, ok_m = _AXXB[method](RA, tA, RB, tB, w, wt=wt)
         T_R_C = se3._make(RX, tX)
         T_C_R = se3._inverse(T_R_C)
         T_E_M = _chordal_mean(_rigid_mm(_rigid_mm(se3._inverse(T_R_E), T_R_C), T_C_M))
@@ -604,17 +635,17 @@ def _hand_eye_single(T_R_E, T_C_M, method, raw=False):
     return jnp.where(ok, T_C_R, eye), jnp.where(ok, T_E_M, eye), ok
 
 
-@functools.partial(jax.jit, static_argnames=("method",))
-def _hand_eye(T_R_E, T_C_M, method="tsai"):
+@functools.partial(jax.jit, static_argnames=("method", "pair_angles"))
+def _hand_eye(T_R_E, T_C_M, method="tsai", pair_angles=None):
     """Batched hand-eye without input checks: (T_C_R, T_E_M, valid)."""
-    f = functools.partial(_hand_eye_single, method=method)
+    f = functools.partial(_hand_eye_single, method=method, pair_angles=pair_angles)
     return jnp.vectorize(f, signature="(k,4,4),(k,4,4)->(4,4),(4,4),()")(T_R_E, T_C_M)
 
 
-@functools.partial(jax.jit, static_argnames=("method",))
-def _hand_eye_raw(T_R_E, T_C_M, method="tsai"):
+@functools.partial(jax.jit, static_argnames=("method", "pair_angles"))
+def _hand_eye_raw(T_R_E, T_C_M, method="tsai", pair_angles=None):
     """``_hand_eye`` without the placeholders: (T_C_R, T_E_M, valid, predicted error)."""
-    f = functools.partial(_hand_eye_single, method=method, raw=True)
+    f = functools.partial(_hand_eye_single, method=method, raw=True, pair_angles=pair_angles)
     return jnp.vectorize(f, signature="(k,4,4),(k,4,4)->(4,4),(4,4),(),()")(T_R_E, T_C_M)
 
 
@@ -769,7 +800,34 @@ def calibrate_multi(T_C_E, T_R_E, points_E=None, weights=None, *, method="points
     return _calibrate_multi(T_C_E, T_R_E, points_E, weights, method=method)
 
 
-def hand_eye(T_R_E, T_C_M, method="tsai"):
+def _check_pair_angles(pair_angles, method):
+    """``pair_angles`` as a static (lo, hi) tuple of floats, or ``ValueError``."""
+    if pair_angles is None:
+        return None
+    if method not in _AXXB_METHODS:
+        raise ValueError(
+            f"pair_angles: selects pose pairs of the AX=XB methods {_AXXB_METHODS}; "
+            f"{method!r} solves on the poses themselves"
+        )
+    try:
+        lo, hi = (float(a) for a in pair_angles)
+    except jax.errors.ConcretizationTypeError:
+        raise ValueError(
+            "pair_angles: must be concrete numbers (static under jax.jit: pass them from "
+            "outside the traced function), got traced values"
+        ) from None
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"pair_angles: expected (min, max) angles in radians, got {pair_angles!r}"
+        ) from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo < hi <= np.pi):
+        raise ValueError(
+            f"pair_angles: expected 0 <= min < max <= pi (radians), got ({lo!r}, {hi!r})"
+        )
+    return lo, hi
+
+
+def hand_eye(T_R_E, T_C_M, method="tsai", *, pair_angles=None):
     """Eye-to-hand calibration with a marker on the hand: ``(T_C_R, T_E_M, valid)``.
 
     ``T_R_E`` (..., K, 4, 4) forward kinematics, ``T_C_M`` (..., K, 4, 4) marker poses in
@@ -791,13 +849,29 @@ def hand_eye(T_R_E, T_C_M, method="tsai"):
     input's precision (module docstring: fewer than two rotation axes, motions too small,
     180-degree pairs for the sign-reading methods, R_X near 180 degrees for tsai), or the
     result is not finite. On noise-free data a valid answer is right to ~sqrt(eps) (rad, m).
+
+    ``pair_angles`` (min, max) in radians, for the AX = XB methods: only the pose pairs
+    whose hand and marker motions both turn by an angle within it enter the solve, for the
+    rotation and the translation alike, and the conditioning test runs on them (a set
+    left with too few is not valid). ``None`` (default) uses every pair.
+    ``OPENCV_TSAI_PAIR_ANGLES`` (17.25 to 116.42 degrees) is the selection OpenCV's Tsai
+    makes (``cv2.calibrateHandEye`` since 4.10); with it ``method="tsai"`` gives OpenCV's
+    answer (to 1e-12 m on ``tests/test_recorded.py``'s recording). Every pair is the
+    default because the selection drops the wide motions that carry the most information:
+    on the wide recordings of ``examples/hand_eye_vs_opencv.py`` it puts the camera
+    0.749 mm from the truth on average against 0.542 mm with every pair (docs/handeye.md).
+
+    Example::
+
+        T_C_R, T_E_M, ok = hand_eye(T_R_E, T_C_M, "tsai", pair_angles=OPENCV_TSAI_PAIR_ANGLES)
     """
     if method not in HAND_EYE_METHODS:
         raise ValueError(f"method: expected one of {HAND_EYE_METHODS}, got {method!r}")
+    pair_angles = _check_pair_angles(pair_angles, method)
     T_R_E = _poses("T_R_E", T_R_E, min_k=3)
     T_C_M = _poses("T_C_M", T_C_M, T_R_E.shape[-3])
     T_R_E, T_C_M = _common(T_R_E, T_C_M)
-    return _hand_eye(T_R_E, T_C_M, method=method)
+    return _hand_eye(T_R_E, T_C_M, method=method, pair_angles=pair_angles)
 
 
 def refine(T_R_E, T_C_M, T_C_R, T_E_M, *, iters: int = 10, rot_scale: float = 1.0):

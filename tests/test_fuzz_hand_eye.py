@@ -51,13 +51,18 @@ def _x64(dtype):
     return jax.enable_x64(True) if dtype == "float64" else contextlib.nullcontext()
 
 
-def run(method, dtype, T_R_E, T_C_M):
+def run(method, dtype, T_R_E, T_C_M, pair_angles=None):
     """``hand_eye`` as under ``jit``: ``handeye._hand_eye`` is the jitted core that
     ``hand_eye`` calls after its eager checks (one compile per method, dtype and shape,
     shared with the eager calls below); ``test_public_jit_matches_core`` checks that
     ``jax.jit(hand_eye)`` gives the same."""
     with _x64(dtype):
-        out = he._hand_eye(jnp.asarray(T_R_E, dtype), jnp.asarray(T_C_M, dtype), method=method)
+        out = he._hand_eye(
+            jnp.asarray(T_R_E, dtype),
+            jnp.asarray(T_C_M, dtype),
+            method=method,
+            pair_angles=pair_angles,
+        )
         return tuple(np.asarray(x) for x in out)
 
 
@@ -131,9 +136,9 @@ def pose_errors(A, B):
     return 2 * np.arcsin(min(s, 1.0)), np.linalg.norm(A[:3, 3] - B[:3, 3])
 
 
-def check_promise(method, dtype, T_R_E, T_C_M, T_C_R, T_E_M):
+def check_promise(method, dtype, T_R_E, T_C_M, T_C_R, T_E_M, pair_angles=None):
     """The promise on one noise-free problem; returns valid."""
-    Z, X, v = run(method, dtype, T_R_E, T_C_M)
+    Z, X, v = run(method, dtype, T_R_E, T_C_M, pair_angles)
     assert np.all(np.isfinite(Z)) and np.all(np.isfinite(X)), (method, dtype)
     if not v:
         np.testing.assert_array_equal(Z, EYE, err_msg=f"{method} {dtype} placeholder")
@@ -160,6 +165,22 @@ def test_flag_false_or_answer_right(cls, seed, scale):
     for dtype in DTYPES:
         for m in METHODS:
             check_promise(m, dtype, *data)
+
+
+AXXB = ("tsai", "park", "horaud", "daniilidis", "andreff")
+
+
+@settings(max_examples=examples(20))
+@given(seed=seeds, scale=scales, cls=st.sampled_from(CLASSES))
+def test_pair_selection_keeps_the_promise(seed, scale, cls):
+    """With OpenCV's pair selection (``pair_angles``) the promise holds as on every pair:
+    the spread test runs on the kept pairs, so a set the selection leaves ill-posed is
+    flagged. float64 for the five AX=XB methods, float32 for tsai (one compile each)."""
+    data = problem(seed, cls, scale)
+    pa = he.OPENCV_TSAI_PAIR_ANGLES
+    for m in AXXB:
+        check_promise(m, "float64", *data, pair_angles=pa)
+    check_promise("tsai", "float32", *data, pair_angles=pa)
 
 
 @settings(max_examples=examples(20))

@@ -14,6 +14,8 @@ rotation, norm of the translation difference.
 
 from __future__ import annotations
 
+import functools
+
 import chex
 import cv2
 import jax
@@ -590,3 +592,102 @@ def test_pair_sign_near_180_degrees_under_noise():
         ok = np.asarray(ok)
         assert ok.mean() > 0.95, (method, ok.mean())
         assert err[ok].max() < 0.003, (method, np.sort(err[ok])[-3:])
+
+
+# --------------------------------------------------------------------------- #
+# Pair selection (pair_angles).
+# --------------------------------------------------------------------------- #
+
+
+def _cv_T_R_C(T_R_E, T_C_M, method="tsai"):
+    """cv2.calibrateHandEye's T_R_C for one recording (eye-to-hand call, module docstring)."""
+    G = np.linalg.inv(T_R_E)
+    R, t = cv2.calibrateHandEye(
+        G[:, :3, :3], G[:, :3, 3], T_C_M[:, :3, :3], T_C_M[:, :3, 3], method=CV_HE[method]
+    )
+    return _T(R, t.ravel())
+
+
+@pytest.mark.parametrize("use_jit", [False, True])
+def test_opencv_pair_selection_is_opencvs_tsai(use_jit):
+    """OpenCV's Tsai (calibrateHandEye since 4.10) solves on the pose pairs whose hand and
+    camera motions both have |P| = 2 sin(angle / 2) within [0.3, 1.7]. With that selection
+    ours gives its answer to rounding, on wide recordings where it drops many pairs; on
+    every pair (our default) the answers differ."""
+    pa = he.OPENCV_TSAI_PAIR_ANGLES
+    np.testing.assert_allclose(2 * np.sin(np.array(pa) / 2), [0.3, 1.7], rtol=1e-15)
+
+    def f(a, b):
+        return he.hand_eye(a, b, "tsai", pair_angles=pa)
+
+    with jax.enable_x64(True):  # the recordings' rotations rigid to float64 rounding
+        T_R_E, T_C_M, _ = _wide_recordings(n=6)
+        Z, _, v = (jax.jit(f) if use_jit else f)(jnp.asarray(T_R_E), jnp.asarray(T_C_M))
+        Z_all = he.hand_eye(T_R_E, T_C_M, "tsai")[0]
+    assert np.asarray(v).all()
+    ref = np.stack([_cv_T_R_C(a, b) for a, b in zip(T_R_E, T_C_M)])
+    np.testing.assert_allclose(np.linalg.inv(np.asarray(Z)), ref, atol=1e-10)
+    assert np.abs(np.linalg.inv(np.asarray(Z_all)) - ref).max() > 1e-4
+
+
+def _one_far_sample(rng, k=8):
+    """k - 1 orientations within 0.3 rad of each other (pairs turn by at most 35 deg) and
+    one turned by 150 deg from them (its pairs turn by more than 100 deg)."""
+    T_C_R = np.asarray(se3.from_pose6(np.array([0.3, -0.2, 1.2, 2.0, 0.3, -0.4])), np.float64)
+    T_E_M = np.asarray(se3.from_pose6(np.array([0.02, -0.05, 0.1, 0.3, -0.2, 1.0])), np.float64)
+    rv = rng.normal(0, 1, (k, 3))
+    rv = 0.3 * rv / np.linalg.norm(rv, axis=-1, keepdims=True) * rng.uniform(0.3, 1, (k, 1))
+    R = Rotation.from_rotvec(rv)
+    R = Rotation.concatenate([R[:-1], Rotation.from_rotvec([0, 0, np.deg2rad(150)]) * R[-1]])
+    T_R_E = _T(R.as_matrix(), rng.uniform(-0.3, 0.5, (k, 3)))
+    noise = _T(
+        Rotation.from_rotvec(rng.normal(0, np.deg2rad(0.05), (k, 3))).as_matrix(),
+        rng.normal(0, 5e-4, (k, 3)),
+    )
+    return T_R_E, T_C_R @ T_R_E @ T_E_M @ noise
+
+
+@pytest.mark.parametrize("method", ["tsai", "park", "horaud", "daniilidis", "andreff"])
+def test_pair_selection_equals_leaving_the_sample_out(method):
+    """A selection that drops exactly the pairs of one sample solves the same equations as
+    the recording without that sample: the same answer, rotation and translation. A
+    selection keeping every pair gives the default answer."""
+    rng = np.random.default_rng(11)
+    with jax.enable_x64(True):
+        T_R_E, T_C_M = _one_far_sample(rng)
+        Z, X, v = he.hand_eye(T_R_E, T_C_M, method, pair_angles=(0.0, np.deg2rad(100)))
+        Z_ref, _, v_ref = he.hand_eye(T_R_E[:-1], T_C_M[:-1], method)
+        Z_all, _, _ = he.hand_eye(T_R_E, T_C_M, method)
+        Z_sel_all, _, _ = he.hand_eye(T_R_E, T_C_M, method, pair_angles=(0.0, np.pi))
+    assert bool(v) and bool(v_ref)
+    np.testing.assert_allclose(np.asarray(Z), np.asarray(Z_ref), atol=1e-10)
+    np.testing.assert_allclose(np.asarray(Z_sel_all), np.asarray(Z_all), atol=1e-12)
+    assert np.abs(np.asarray(Z_all) - np.asarray(Z_ref)).max() > 1e-5  # the sample matters
+
+
+def test_pair_selection_that_keeps_too_little_is_flagged_and_bad_values_refused():
+    rng = np.random.default_rng(12)
+    T_R_E, T_C_M = _one_far_sample(rng)
+    # No pair turns by 170-180 deg: nothing to solve on, so not valid, and no NaN.
+    f = functools.partial(he.hand_eye, method="park", pair_angles=(np.deg2rad(170), np.pi))
+    for g in (f, jax.jit(f)):
+        Z, X, v = g(T_R_E, T_C_M)
+        assert not bool(v) and np.all(np.isfinite(Z)) and np.all(np.isfinite(X))
+    # The far sample's pairs alone (> 100 deg) turn about several axes: still valid.
+    _, _, v = he.hand_eye(T_R_E, T_C_M, "park", pair_angles=(np.deg2rad(100), np.pi))
+    assert bool(v)
+    with pytest.raises(ValueError, match="static"):  # traced angles cannot select pairs
+        jax.jit(lambda a: he.hand_eye(T_R_E, T_C_M, "park", pair_angles=(a, 3.0)))(0.1)
+    for bad, msg in [
+        ((0.5, 0.2), "min < max"),
+        ((-0.1, 1.0), "min < max"),
+        ((0.0, 4.0), "min < max"),
+        ((np.nan, 1.0), "min < max"),
+        (("a", 1.0), "radians"),
+        (0.3, "radians"),
+        ((0.1, 0.2, 0.3), "radians"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            he.hand_eye(T_R_E, T_C_M, "tsai", pair_angles=bad)
+    with pytest.raises(ValueError, match="AX=XB"):
+        he.hand_eye(T_R_E, T_C_M, "shah", pair_angles=he.OPENCV_TSAI_PAIR_ANGLES)

@@ -11,6 +11,7 @@ import shutil
 from pathlib import Path
 
 import cv2
+import jax
 import numpy as np
 import pytest
 import yaml
@@ -104,26 +105,34 @@ def test_board_is_found_where_opencv_finds_it(detections):
     assert len(found) == 15 and "2" not in found  # the dataset README: 15 of 16
 
 
-def _opencv_pair(T_R_E, T_C_M, method):
+def _opencv_pair(T_R_E, T_C_M, method, pair_angles=None):
     T_E_R = np.linalg.inv(T_R_E)  # eye-to-hand: OpenCV takes base -> gripper, gives cam -> base
     R, t = cv2.calibrateHandEye(
         T_E_R[:, :3, :3], T_E_R[:, :3, 3], T_C_M[:, :3, :3], T_C_M[:, :3, 3], method=OPENCV[method]
     )
-    T_C_R, _, ok = sj.hand_eye(T_R_E, T_C_M, method=method)
+    T_C_R, _, ok = sj.hand_eye(T_R_E, T_C_M, method=method, pair_angles=pair_angles)
     assert bool(ok)
     T_R_C = np.linalg.inv(np.asarray(T_C_R, np.float64))
     dr = np.degrees(Rotation.from_matrix(R.T @ T_R_C[:3, :3]).magnitude())
     return np.linalg.norm(T_R_C[:3, 3] - t.ravel()), dr
 
 
-@pytest.mark.parametrize("method", sorted(set(OPENCV) - {"tsai"}))
+@pytest.mark.parametrize("method", sorted(OPENCV))
 def test_hand_eye_equals_opencv_on_the_same_detections(detections, method):
-    """Within 2 mm and 0.1 deg of cv2.calibrateHandEye, same method, same detections."""
+    """Within 2 mm and 0.1 deg of cv2.calibrateHandEye, same method, same detections.
+    Tsai with OpenCV's pair selection (OpenCV >= 4.10 keeps only the pose pairs that
+    turn by 17.25-116.42 deg, hand and camera motion both); the others on every pair, as
+    OpenCV solves them."""
     m, dets = detections
     T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
     T_C_M = np.array([d.T_C_M for d in dets if d.ok])
-    dt, dr = _opencv_pair(T_R_E, T_C_M, method)
+    pa = sj.OPENCV_TSAI_PAIR_ANGLES if method == "tsai" else None
+    dt, dr = _opencv_pair(T_R_E, T_C_M, method, pair_angles=pa)
     assert dt < 0.002 and dr < 0.1, (dt, dr)
+    if method == "tsai":  # the same equations on the same pairs: equal to rounding
+        with jax.enable_x64(True):
+            dt, dr = _opencv_pair(T_R_E, T_C_M, method, pair_angles=pa)
+        assert dt < 1e-9 and dr < 1e-9, (dt, dr)
 
 
 @pytest.mark.parametrize(
@@ -150,33 +159,25 @@ def test_robot_world_equals_opencv_on_the_same_detections(detections, method, fl
     assert dt < 0.002 and dr < 0.1, (dt, dr)
 
 
-def test_tsai_differs_from_opencv_only_through_pairs_beyond_120_degrees(detections):
-    """On all 15 detections our Tsai is 2.4 mm from OpenCV's. Two pose pairs turn by more
-    than 120 degrees (rotation trace <= 0), where OpenCV's rot2quatMinimal takes the
-    quaternion's sign from its largest-axis branch while our Tsai reads one consistent
-    sign per pair. Leaving out one sample of each such pair, the two agree within the
-    2 mm / 0.1 deg the other methods meet on all samples."""
+def test_default_tsai_reads_every_pair_and_differs_from_opencv_by_its_selection(detections):
+    """Our default Tsai solves on all 105 pose pairs; OpenCV's drops those turning by less
+    than 17.25 or more than 116.42 deg (9 here: 6 below, 3 at 118.7-124.9 deg), which
+    moves its camera 2.45 mm. Every pair is our default because the selection costs accuracy on
+    wide motion sets (docs/handeye.md: 0.749 against 0.542 mm from the truth on average)."""
     m, dets = detections
     T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
     T_C_M = np.array([d.T_C_M for d in dets if d.ok])
-    dt, _ = _opencv_pair(T_R_E, T_C_M, "tsai")
-    assert 0.002 < dt < 0.003, dt  # measured 2.45 mm
-    G = np.linalg.inv(T_R_E)
-    big = [
-        (i, j)
-        for i in range(len(G))
-        for j in range(i + 1, len(G))
-        if np.trace((np.linalg.inv(G[j]) @ G[i])[:3, :3]) <= 0
-        or np.trace((T_C_M[j] @ np.linalg.inv(T_C_M[i]))[:3, :3]) <= 0
-    ]
-    assert len(big) == 2
-    drop = set()
-    for i, j in big:
-        if i not in drop and j not in drop:
-            drop.add(j)
-    keep = [k for k in range(len(G)) if k not in drop]
-    dt, dr = _opencv_pair(T_R_E[keep], T_C_M[keep], "tsai")
-    assert dt < 0.002 and dr < 0.1, (dt, dr)
+    with jax.enable_x64(True):
+        dt, dr = _opencv_pair(T_R_E, T_C_M, "tsai")
+    assert 0.002 < dt < 0.003 and 0.1 < dr < 0.3, (dt, dr)  # measured 2.449 mm, 0.178 deg
+    lo, hi = sj.OPENCV_TSAI_PAIR_ANGLES
+    i, j = np.triu_indices(len(T_R_E), 1)
+    a = Rotation.from_matrix(T_R_E[j, :3, :3] @ np.swapaxes(T_R_E[i, :3, :3], -1, -2))
+    b = Rotation.from_matrix(T_C_M[j, :3, :3] @ np.swapaxes(T_C_M[i, :3, :3], -1, -2))
+    out = (np.minimum(a.magnitude(), b.magnitude()) < lo) | (
+        np.maximum(a.magnitude(), b.magnitude()) > hi
+    )
+    assert len(i) == 105 and int(out.sum()) == 9, int(out.sum())
 
 
 def _simulated(rng, k=20):
