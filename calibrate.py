@@ -45,6 +45,14 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="use this solver (default: the one with the smallest residual)",
     )
+    ap.add_argument(
+        "--tsai-pairs",
+        choices=("all", "opencv"),
+        default="all",
+        help="pose pairs tsai solves on: all (default), or opencv: those OpenCV's Tsai "
+        "keeps (both motions turning by 17.25-116.42 deg), which reproduces "
+        "cv2.calibrateHandEye's tsai, as easy_handeye uses it",
+    )
     ap.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples (200)")
     ap.add_argument(
         "--consensus-k",
@@ -156,6 +164,7 @@ def main(argv=None) -> int:
             setup=m.setup,
             names=names,
             method=args.method,
+            tsai_pairs=args.tsai_pairs,
             consensus_k=args.consensus_k,
             bootstrap=args.bootstrap,
             seed=args.seed,
@@ -194,6 +203,7 @@ def main(argv=None) -> int:
     out = {
         "setup": m.setup,
         "method": cal.method,
+        "tsai_pairs": args.tsai_pairs,
         fixed: _T_dict(cal.T_fixed),
         moving: _T_dict(cal.T_moving),
         "intervals": cal.intervals,

@@ -232,6 +232,8 @@ def test_bad_recordings_are_refused_with_a_reason():
     T_one = np.asarray(sj.se3.from_pose6(p), np.float64)
     with pytest.raises(CalibrationError, match="one axis"):
         calibrate_recording(T_one, T_C_M[:10])
+    with pytest.raises(ValueError, match="tsai_pairs"):
+        calibrate_recording(T_R_E, T_C_M, tsai_pairs="some")
 
 
 def _manifest(**over):
@@ -340,12 +342,28 @@ def test_easy_handeye_samples_import_in_its_frame_conventions(setup, tmp_path):
 
 
 @pytest.mark.slow
-def test_calibrate_py_end_to_end(folder, tmp_path):
+def test_calibrate_py_end_to_end(folder, detections, tmp_path):
+    """calibrate.py on the recording; with ``--tsai-pairs opencv`` each solver's closed
+    form in calibration.json is OpenCV's with the same method, on the same detections,
+    within 2 mm and 0.1 deg."""
     import calibrate
 
     out = tmp_path / "calib"
-    assert calibrate.main(["--manifest", str(folder), "--out", str(out), "--bootstrap", "40"]) == 0
+    argv = ["--manifest", str(folder), "--out", str(out), "--bootstrap", "40"]
+    assert calibrate.main(argv + ["--tsai-pairs", "opencv"]) == 0
     res = json.loads((out / "calibration.json").read_text())
+    assert res["tsai_pairs"] == "opencv"
+    m, dets = detections
+    T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
+    T_C_M = np.array([d.T_C_M for d in dets if d.ok])
+    G = np.linalg.inv(T_R_E)
+    for method, flag in OPENCV.items():
+        R, t = cv2.calibrateHandEye(
+            G[:, :3, :3], G[:, :3, 3], T_C_M[:, :3, :3], T_C_M[:, :3, 3], method=flag
+        )
+        T = np.array(res["methods"][method]["T_fixed"]["matrix"])
+        dr = np.degrees(Rotation.from_matrix(R.T @ T[:3, :3]).magnitude())
+        assert np.linalg.norm(T[:3, 3] - t.ravel()) < 0.002 and dr < 0.1, method
     assert res["setup"] == "eye_to_hand" and res["method"] in sj.handeye.HAND_EYE_METHODS
     assert [f["sample"] for f in res["samples_without_target"]] == ["2"]
     t = np.array(res["T_R_C"]["t"])

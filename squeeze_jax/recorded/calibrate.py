@@ -53,11 +53,16 @@ class Calibration:
         return ("T_R_C", "T_E_M") if self.setup == "eye_to_hand" else ("T_E_C", "T_R_M")
 
 
-def _solve(T_R_E, T_C_M, method):
+TSAI_PAIRS = {"all": None, "opencv": handeye.OPENCV_TSAI_PAIR_ANGLES}
+
+
+def _solve(T_R_E, T_C_M, method, tsai_pairs="all"):
     """The solver, then ``refine`` from its answer. Two compiled programs, not one: the
-    refinement (its shape depends on K only) is then compiled once for every solver."""
+    refinement (its shape depends on K only) is then compiled once for every solver.
+    ``tsai_pairs``: the pose pairs Tsai solves on (``TSAI_PAIRS``)."""
     T_R_E, T_C_M = jnp.asarray(T_R_E), jnp.asarray(T_C_M)
-    T_C_R, T_E_M, ok = handeye._hand_eye(T_R_E, T_C_M, method=method)
+    pa = TSAI_PAIRS[tsai_pairs] if method == "tsai" else None
+    T_C_R, T_E_M, ok = handeye._hand_eye(T_R_E, T_C_M, method=method, pair_angles=pa)
     T_C_R2, T_E_M2, ok2 = handeye._refine(
         T_R_E, T_C_M, T_C_R, T_E_M, iters=20, scale=ROT_SCALE_M
     )
@@ -108,10 +113,13 @@ def calibrate_recording(
     bootstrap: int = 200,
     seed: int = 0,
     min_samples: int = 4,
+    tsai_pairs: str = "all",
 ) -> Calibration:
     """Calibrate from ``K`` robot poses ``T_R_E`` (K, 4, 4) and target poses ``T_C_M``.
 
-    ``method``: use this solver instead of the recommended one. Raises a
+    ``method``: use this solver instead of the recommended one. ``tsai_pairs``: ``"all"``
+    (every pose pair) or ``"opencv"`` (the pairs OpenCV's Tsai keeps, so that the tsai row
+    is ``cv2.calibrateHandEye``'s answer; ``handeye.OPENCV_TSAI_PAIR_ANGLES``). Raises a
     ``CalibrationError`` for fewer than ``min_samples`` samples, poses that do not rotate
     about two axes, or when no solver gives a valid answer.
     """
@@ -121,6 +129,8 @@ def calibrate_recording(
         raise ValueError(f"setup: eye_to_hand or eye_in_hand, got {setup!r}")
     if method is not None and method not in handeye.HAND_EYE_METHODS:
         raise ValueError(f"method: one of {handeye.HAND_EYE_METHODS}, got {method!r}")
+    if tsai_pairs not in TSAI_PAIRS:
+        raise ValueError(f"tsai_pairs: one of {tuple(TSAI_PAIRS)}, got {tsai_pairs!r}")
     K = len(T_R_E)
     names = [str(i) for i in range(K)] if names is None else [str(n) for n in names]
     if K < min_samples:
@@ -148,7 +158,7 @@ def calibrate_recording(
         out = {}
         for m in handeye.HAND_EYE_METHODS:
             T_X, T_Y, ok, T_Xr, T_Yr, okr = (
-                np.asarray(v) for v in _solve(T_R_E[keep], meas[keep], m)
+                np.asarray(v) for v in _solve(T_R_E[keep], meas[keep], m, tsai_pairs)
             )
             dt, dr = residuals(T_R_E[keep], meas[keep], T_Xr, T_Yr)
             dt0, dr0 = residuals(T_R_E[keep], meas[keep], T_X, T_Y)
@@ -177,7 +187,7 @@ def calibrate_recording(
         raise CalibrationError("no solver gave a valid answer on these samples")
     while True:
         *_, T_Xr, T_Yr, okr = (
-            np.asarray(v) for v in _solve(T_R_E[keep], meas[keep], best)
+            np.asarray(v) for v in _solve(T_R_E[keep], meas[keep], best, tsai_pairs)
         )
         if not okr:
             raise CalibrationError(f"{best} gave no valid answer on the kept samples")
@@ -205,9 +215,8 @@ def calibrate_recording(
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(kept), (bootstrap, len(kept)))
     A, B = jnp.asarray(T_R_E[kept][idx]), jnp.asarray(meas[kept][idx])
-    *_, T_Xb, T_Yb, okb = (
-        np.asarray(v) for v in _solve(A, B, best)  # batched: the solvers broadcast
-    )
+    # Batched: the solvers broadcast over the resamples.
+    *_, T_Xb, T_Yb, okb = (np.asarray(v) for v in _solve(A, B, best, tsai_pairs))
     T_fix, T_mov = fixed_moving(T_Xr, T_Yr)
     Fb = fixed_moving(T_Xb[okb], T_Yb[okb])[0]
     dR = np.einsum("ji,kjl->kil", T_fix[:3, :3], Fb[:, :3, :3])
