@@ -38,10 +38,9 @@ OPENCV = {
 }
 
 
-@pytest.fixture(scope="module")
-def folder(tmp_path_factory):
-    """The recording rebuilt as full 1600x1200 images in the industrial_calibration layout."""
-    out = tmp_path_factory.mktemp("charuco")
+def rebuild_recording(out: Path) -> Path:
+    """The recording rebuilt in ``out`` as full 1600x1200 images in the
+    industrial_calibration layout (``examples/recorded_vs_opencv.py`` uses it too)."""
     crops = yaml.safe_load((DATA / "crops.yaml").read_text())
     W, H = crops["image_size"]
     (out / "images").mkdir()
@@ -53,6 +52,11 @@ def folder(tmp_path_factory):
     shutil.copytree(DATA / "poses", out / "poses")
     shutil.copy(DATA / "cal_data.yaml", out / "cal_data.yaml")
     return out
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return rebuild_recording(tmp_path_factory.mktemp("charuco"))
 
 
 @pytest.fixture(scope="module")
