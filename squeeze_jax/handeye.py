@@ -856,10 +856,11 @@ def hand_eye(T_R_E, T_C_M, method="tsai", *, pair_angles=None):
     left with too few is not valid). ``None`` (default) uses every pair.
     ``OPENCV_TSAI_PAIR_ANGLES`` (17.25 to 116.42 degrees) is the selection OpenCV's Tsai
     makes (``cv2.calibrateHandEye`` since 4.10); with it ``method="tsai"`` gives OpenCV's
-    answer (to 1e-12 m on ``tests/test_recorded.py``'s recording). Every pair is the
-    default because the selection drops the wide motions that carry the most information:
-    on the wide recordings of ``examples/hand_eye_vs_opencv.py`` it puts the camera
-    0.749 mm from the truth on average against 0.542 mm with every pair (docs/handeye.md).
+    answer (to 1e-12 m in float64 on ``tests/test_recorded.py``'s recording). Every pair
+    is the default because dropping the wide motions costs accuracy where a recording has
+    them: on the wide recordings of ``examples/hand_eye_vs_opencv.py`` the selection puts
+    the camera 0.749 mm from the truth on average against 0.542 mm with every pair, and
+    on its robot-cell recordings the two are the same, 0.908 mm (docs/handeye.md).
 
     Example::
 
