@@ -1,6 +1,6 @@
 """Our hand-eye solvers against OpenCV's on the real ChArUco recording in ``tests/data``.
 
-    python examples/recorded_vs_opencv.py            # about 20 s on 2 cores
+    python examples/recorded_vs_opencv.py            # about 30 s on 2 cores
 
 The recording (ros-industrial's eye-to-hand ChArUco test set, stored as crops) is rebuilt
 as full images, the board is detected in each (15 of 16 images), and every AX=XB solver of

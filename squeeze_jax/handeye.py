@@ -111,7 +111,6 @@ _TSAI_COND = 1e-2  # eps * cond(N) above which Tsai's normal matrix is singular 
 # |P| = 2 sin(angle / 2) within [0.3, 1.7], i.e. angles within [17.25, 116.42] deg. Passed
 # as ``hand_eye(..., pair_angles=OPENCV_TSAI_PAIR_ANGLES)`` ours gives OpenCV's answer.
 OPENCV_TSAI_PAIR_ANGLES = (2.0 * float(np.arcsin(0.15)), 2.0 * float(np.arcsin(0.85)))
-_AXXB_METHODS = ("tsai", "park", "horaud", "daniilidis", "andreff")
 
 
 # --------------------------------------------------------------------------- #
@@ -395,6 +394,7 @@ def _dual_quat(R, t):
 
 
 def _daniilidis(RA, tA, RB, tB, w, sb=None, wt=None):
+    # ``wt`` is taken for the common call only: ``w`` already weighs the joint solve.
     # Daniilidis Eq. 31 (as OpenCV): per pair the 6 vector rows
     # [a - b, [a + b]x, 0, 0; a' - b', [a' + b']x, a - b, [a + b]x] (q, q') = 0.
     a, ad = _dual_quat(RA, tA)
@@ -804,9 +804,9 @@ def _check_pair_angles(pair_angles, method):
     """``pair_angles`` as a static (lo, hi) tuple of floats, or ``ValueError``."""
     if pair_angles is None:
         return None
-    if method not in _AXXB_METHODS:
+    if method not in _AXXB:
         raise ValueError(
-            f"pair_angles: selects pose pairs of the AX=XB methods {_AXXB_METHODS}; "
+            f"pair_angles: selects pose pairs of the AX=XB methods {tuple(_AXXB)}; "
             f"{method!r} solves on the poses themselves"
         )
     try:

@@ -167,7 +167,7 @@ def test_flag_false_or_answer_right(cls, seed, scale):
             check_promise(m, dtype, *data)
 
 
-AXXB = ("tsai", "park", "horaud", "daniilidis", "andreff")
+AXXB = tuple(he._AXXB)  # the five AX=XB methods
 
 
 @settings(max_examples=examples(20))
