@@ -1,0 +1,312 @@
+"""Typed fields for the files users write: manifests, cell files, industrial_calibration.
+
+One place says what a field of a user's file may hold, so that every reader refuses the
+same mistakes with the same words: the wrong type (``true`` is not a number, ``"5x7"`` is
+not two integers), a value out of its range or in the wrong unit (lengths are metres,
+angles radians, intrinsics pixels), a key nobody reads (``camera.k1`` would otherwise be
+silently ignored), a key that is missing. Each check raises the reader's own error class
+(``ManifestError``, ``CellError``: both ``SchemaError``, a ``ValueError``) with the file
+and the field first::
+
+    rec.yaml: camera.fx: a number > 0 (pixels), got True
+
+``load_yaml`` reads a YAML file the safe way: no Python tags (``!!python/object``), no
+file larger than ``max_bytes``, and no alias bomb (anchors and aliases are allowed, but a
+document whose aliases would expand to more than ``max_nodes`` nodes, or refer to
+themselves, is refused before anything is built).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import stat
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SchemaError", "Fields", "load_yaml", "read_text", "inside"]
+
+MAX_BYTES = 64 * 2**20  # a manifest or cell file larger than this is not one
+MAX_NODES = 200_000  # YAML nodes after expanding every alias
+
+
+class SchemaError(ValueError):
+    """A user's file that cannot be used; the message starts with the file and the field."""
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool | np.bool_)
+
+
+def _is_integer(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool | np.bool_)
+
+
+class Fields:
+    """Checks of one file's fields; ``where`` names the file, ``error`` is the class raised.
+
+    Every method takes the field's dotted name and its value and returns the value as the
+    reader uses it (a float, an int, a numpy array, a dict) or raises ``error`` with
+    ``"{where}: {field}: {what was expected}, got {value!r}"``.
+    """
+
+    def __init__(self, where: str, error: type[SchemaError] = SchemaError):
+        self.where = str(where)
+        self.error = error
+
+    def fail(self, field: str, msg: str) -> SchemaError:
+        """The error to raise for ``field`` (returned, so that callers ``raise`` it)."""
+        return self.error(f"{self.where}: {field}: {msg}")
+
+    # ------------------------------------------------------------------ containers
+
+    def mapping(self, field: str, v, *, required=(), optional=(), what: str = "") -> dict:
+        """A mapping with every key of ``required`` and no key outside ``required`` and
+        ``optional`` (a key nobody reads is a mistake: a misspelt or unsupported field)."""
+        known = tuple(required) + tuple(optional)
+        if not isinstance(v, dict):
+            want = what or f"a mapping with keys {list(known)}"
+            raise self.fail(field, f"{want}, got {_short(v)}")
+        pre = f"{field}." if field else ""
+        for k in v:
+            if not isinstance(k, str):
+                raise self.fail(f"{pre}{k!r}", f"keys are names, got {_short(k)}")
+        unknown = [k for k in v if k not in known]
+        if unknown:
+            raise self.fail(f"{pre}{unknown[0]}", f"unknown key (known here: {', '.join(known)})")
+        for k in required:
+            if k not in v:
+                raise self.fail(f"{pre}{k}", f"missing (required here: {', '.join(required)})")
+        return v
+
+    def sequence(self, field: str, v, *, min_len: int = 0, what: str = "a list") -> list:
+        if not isinstance(v, list | tuple):
+            raise self.fail(field, f"{what}, got {_short(v)}")
+        if len(v) < min_len:
+            raise self.fail(field, f"{what} of at least {min_len} item(s), got {len(v)}")
+        return list(v)
+
+    # ------------------------------------------------------------------ scalars
+
+    def number(
+        self,
+        field: str,
+        v,
+        *,
+        lo: float | None = None,
+        hi: float | None = None,
+        lo_open: bool = False,
+        hi_open: bool = False,
+        unit: str = "",
+        hint: str = "",
+    ) -> float:
+        """A finite real number (not a bool, not a string) in [lo, hi] (open ends if
+        asked); ``unit`` is said in the message, ``hint`` added when out of range."""
+        rng = _range(lo, hi, lo_open, hi_open)
+        want = f"a number{rng}" + (f" ({unit})" if unit else "")
+        if not _is_number(v) or not math.isfinite(float(v)):
+            raise self.fail(field, f"{want}, got {_short(v)}")
+        x = float(v)
+        below = lo is not None and (x <= lo if lo_open else x < lo)
+        above = hi is not None and (x >= hi if hi_open else x > hi)
+        if below or above:
+            raise self.fail(field, f"{want}, got {x!r}" + (f"; {hint}" if hint else ""))
+        return x
+
+    def integer(
+        self, field: str, v, *, lo: int | None = None, hi: int | None = None, unit: str = ""
+    ) -> int:
+        """An integer (``5``, not ``5.0``, ``"5"`` or ``true``) in [lo, hi]."""
+        want = f"an integer{_range(lo, hi, False, False)}" + (f" ({unit})" if unit else "")
+        if not _is_integer(v):
+            raise self.fail(field, f"{want}, got {_short(v)}")
+        x = int(v)
+        if (lo is not None and x < lo) or (hi is not None and x > hi):
+            raise self.fail(field, f"{want}, got {x}")
+        return x
+
+    def string(self, field: str, v, *, choices=None, what: str = "a name") -> str:
+        if not isinstance(v, str) or not v:
+            raise self.fail(field, f"{what}, got {_short(v)}")
+        if choices is not None and v not in choices:
+            raise self.fail(field, f"one of {list(choices)}, got {v!r}")
+        return v
+
+    def boolean(self, field: str, v) -> bool:
+        if not isinstance(v, bool | np.bool_):
+            raise self.fail(field, f"true or false, got {_short(v)}")
+        return bool(v)
+
+    # ------------------------------------------------------------------ arrays
+
+    def numbers(
+        self,
+        field: str,
+        v,
+        n: int | tuple[int, ...],
+        *,
+        lo: float | None = None,
+        hi: float | None = None,
+        what: str = "",
+        integers: bool = False,
+    ) -> np.ndarray:
+        """A list of exactly ``n`` finite numbers (each not a bool or a string), or nested
+        lists of shape ``n``, each in [lo, hi]; float64 (int64 with ``integers``)."""
+        shape = (n,) if isinstance(n, int) else tuple(n)
+        kind = "integers" if integers else "numbers"
+        want = what or (
+            f"{shape[0]} {kind}" if len(shape) == 1 else f"a {'x'.join(map(str, shape))} array"
+        )
+        flat = _flatten(v, shape)
+        ok_type = _is_integer if integers else _is_number
+        if flat is None or not all(ok_type(x) for x in flat):
+            raise self.fail(field, f"{want}, got {_short(v)}")
+        a = np.asarray(flat, np.int64 if integers else np.float64).reshape(shape)
+        if not np.all(np.isfinite(a)):
+            raise self.fail(field, f"{want}, finite, got {_short(v)}")
+        if (lo is not None and np.any(a < lo)) or (hi is not None and np.any(a > hi)):
+            raise self.fail(field, f"{want}{_range(lo, hi, False, False)}, got {_short(v)}")
+        return a
+
+
+def _range(lo, hi, lo_open, hi_open) -> str:
+    if lo is None and hi is None:
+        return ""
+    if hi is None:
+        return f" {'>' if lo_open else '>='} {lo:g}"
+    if lo is None:
+        return f" {'<' if hi_open else '<='} {hi:g}"
+    return f" in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def _flatten(v, shape) -> list | None:
+    """The leaves of nested lists of exactly ``shape``, or None."""
+    if not shape:
+        return None if isinstance(v, list | tuple | dict | str) else [v]
+    if not isinstance(v, list | tuple) or len(v) != shape[0]:
+        return None
+    out: list = []
+    for x in v:
+        f = _flatten(x, shape[1:])
+        if f is None:
+            return None
+        out.extend(f)
+    return out
+
+
+def _short(v, n: int = 80) -> str:
+    s = repr(v)
+    return s if len(s) <= n else s[: n - 3] + "..."
+
+
+# --------------------------------------------------------------------------- files
+
+
+def inside(base: Path, rel, where: str, field: str, error=SchemaError) -> Path:
+    """``base / rel`` for a relative path that stays inside ``base`` (no ``..`` out of it,
+    no absolute path): a file may name only files beside it."""
+    if not isinstance(rel, str) or not rel:
+        raise error(f"{where}: {field}: a relative file path, got {_short(rel)}")
+    p = Path(rel)
+    base_r = Path(base).resolve()
+    full = (Path(base) / p).resolve()
+    if p.is_absolute() or not full.is_relative_to(base_r):
+        raise error(f"{where}: {field}: {rel!r} points outside {base}; give a path inside it")
+    return Path(base) / p
+
+
+def read_text(path, where: str | None = None, error=SchemaError, max_bytes: int = MAX_BYTES):
+    """The text of a regular file, refused (``error``, naming the file) if it is missing,
+    not a regular file (a folder, a FIFO: reading one would block), larger than
+    ``max_bytes``, or not UTF-8."""
+    p = Path(path)
+    where = str(p) if where is None else where
+    try:
+        st = p.stat()
+    except OSError as e:
+        raise error(f"{where}: cannot read ({e.strerror or e})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{where}: not a regular file")
+    if st.st_size > max_bytes:
+        raise error(f"{where}: {st.st_size} bytes; larger than {max_bytes} (not such a file)")
+    try:
+        return p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise error(f"{where}: not UTF-8 text ({e})") from None
+    except OSError as e:
+        raise error(f"{where}: cannot read ({e.strerror or e})") from None
+
+
+def load_yaml(
+    path, *, where: str | None = None, error=SchemaError, max_nodes: int = MAX_NODES
+) -> Any:
+    """Parse a YAML file with PyYAML's safe loader, refusing (``error``, naming the file)
+    what ``read_text`` refuses, invalid YAML, Python tags, and documents whose aliases
+    expand to more than ``max_nodes`` nodes or to themselves."""
+    import yaml
+
+    where = str(path) if where is None else where
+    text = read_text(path, where, error)
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_expansion(node, max_nodes, where, error)
+        return loader.construct_document(node)
+    except yaml.constructor.ConstructorError as e:
+        raise error(f"{where}: a tag this reader does not build ({_yaml_msg(e)})") from None
+    except yaml.YAMLError as e:
+        raise error(f"{where}: not valid YAML ({_yaml_msg(e)})") from None
+    finally:
+        loader.dispose()
+
+
+def _yaml_msg(e) -> str:
+    return " ".join(str(e).split())
+
+
+def _check_expansion(root, max_nodes: int, where: str, error) -> None:
+    """Count the nodes of ``root`` with every alias expanded, without expanding any:
+    a node's expanded size is 1 + its children's, memoised by node (aliases share
+    nodes). Refuses a count above ``max_nodes`` and a node that contains itself."""
+    import yaml
+
+    size: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        i = id(node)
+        if done:
+            on_path.discard(i)
+            if isinstance(node, yaml.MappingNode):
+                kids = [x for kv in node.value for x in kv]
+            else:
+                kids = node.value
+            size[i] = 1 + sum(size[id(k)] for k in kids)
+            if size[i] > max_nodes:
+                raise error(
+                    f"{where}: its aliases expand to more than {max_nodes} YAML nodes; "
+                    "not a manifest or cell file (a YAML alias bomb?)"
+                )
+            continue
+        if i in size:
+            continue
+        if i in on_path:
+            raise error(f"{where}: a YAML alias refers to a node that contains it")
+        if isinstance(node, yaml.ScalarNode):
+            size[i] = 1
+            continue
+        on_path.add(i)
+        stack.append((node, True))
+        kids = (
+            [x for kv in node.value for x in kv]
+            if isinstance(node, yaml.MappingNode)
+            else node.value
+        )
+        for k in kids:
+            if id(k) not in size:
+                stack.append((k, False))
