@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SchemaError", "Fields", "load_yaml", "read_text", "inside"]
+__all__ = ["SchemaError", "Fields", "load_yaml", "read_text", "inside", "intrinsics_problem"]
 
 MAX_BYTES = 64 * 2**20  # a manifest or cell file larger than this is not one
 MAX_NODES = 200_000  # YAML nodes after expanding every alias
@@ -199,6 +199,82 @@ def _flatten(v, shape) -> list | None:
 def _short(v, n: int = 80) -> str:
     s = repr(v)
     return s if len(s) <= n else s[: n - 3] + "..."
+
+
+# --------------------------------------------------------------------------- intrinsics
+
+# Principal point within this share of the width / height from the image centre. Real
+# cameras are within a few per cent (the RealSense D435 colour camera at 640x480: 0.1 % and
+# 1 %; the Azure Kinect at 1280x720: 0.1 % and 1 %; the shared ChArUco recording's camera at
+# 1600x1200: 0.6 % and 2.3 %); 10 % leaves four times that, and refuses intrinsics kept
+# for images that were since resized by 0.8 or less, or written in another order.
+PRINCIPAL_POINT_TOL = 0.10
+FOV_DEG = (3.0, 175.0)  # horizontal field of view of any camera a calibration uses
+ASPECT = (0.5, 2.0)  # fy / fx (pixels are square to within a few per cent)
+
+
+def intrinsics_problem(fx, fy, cx, cy, width, height) -> str | None:
+    """Why pinhole intrinsics (pixels, OpenCV's convention: pixel centres at integers) are
+    implausible for a ``width`` x ``height`` image, or None when they are plausible.
+
+    The principal point must lie inside the image and within ``PRINCIPAL_POINT_TOL`` of
+    its centre; ``fy / fx`` in ``ASPECT``; the horizontal field of view in ``FOV_DEG``.
+    The message names the likely cause: images resized after the intrinsics were measured
+    (with the scale that would fit them), intrinsics given as ``[cx, cy, fx, fy]``, or a
+    resolution given as ``[height, width]``.
+
+    >>> intrinsics_problem(614.0, 614.0, 320.4, 244.8, 640, 480) is None
+    True
+    >>> print(intrinsics_problem(1352.0, 1356.1, 789.7, 627.3, 800, 600))  # doctest: +ELLIPSIS
+    the principal point (789.7, 627.3) is outside the 800x600 image; ...
+    """
+    W, H = float(width), float(height)
+    vals = [float(v) for v in (fx, fy, cx, cy)]
+    if not (W > 0 and H > 0 and all(math.isfinite(v) for v in vals) and vals[0] > 0):
+        return f"need finite intrinsics with fx > 0 and a positive size, got {vals}, {W}x{H}"
+    fx, fy, cx, cy = vals
+    mx, my = (W - 1) / 2, (H - 1) / 2
+    off_x, off_y = abs(cx - mx) / W, abs(cy - my) / H
+    causes = []
+    # Resized images: the intrinsics fit an image k times this one (cx ~ k mx, cy ~ k my).
+    k = (cx + cy + 1) / (mx + my + 1)
+    kW, kH = k * W, k * H
+    if (
+        abs(k - 1) > 0.05
+        and abs((cx + 0.5) / kW - 0.5) < 0.05
+        and abs((cy + 0.5) / kH - 0.5) < 0.05
+    ):
+        causes.append(
+            f"they fit a {kW:.0f}x{kH:.0f} image (about): were the images resized? Then scale fx, fy, "
+            f"cx, cy by {1 / k:.4g}"
+        )
+    if abs(fx - mx) / W < PRINCIPAL_POINT_TOL and abs(fy - my) / H < PRINCIPAL_POINT_TOL:
+        causes.append("fx, fy look like the image centre: given as [cx, cy, fx, fy]?")
+    if (
+        abs(cx - (H - 1) / 2) / H < PRINCIPAL_POINT_TOL
+        and abs(cy - (W - 1) / 2) / W < PRINCIPAL_POINT_TOL
+    ):
+        causes.append(f"they fit a {H:.0f}x{W:.0f} image: resolution written [height, width]?")
+    hint = ("; " + "; ".join(causes)) if causes else ""
+    if not (0 <= cx <= W - 1 and 0 <= cy <= H - 1):
+        return (
+            f"the principal point ({cx:.1f}, {cy:.1f}) is outside the {W:.0f}x{H:.0f} image{hint}"
+        )
+    if off_x > PRINCIPAL_POINT_TOL or off_y > PRINCIPAL_POINT_TOL:
+        return (
+            f"the principal point ({cx:.1f}, {cy:.1f}) is {100 * off_x:.0f} % / "
+            f"{100 * off_y:.0f} % of the {W:.0f}x{H:.0f} image from its centre (real cameras: "
+            f"a few %, accepted: {100 * PRINCIPAL_POINT_TOL:.0f} %){hint}"
+        )
+    if not (ASPECT[0] <= fy / fx <= ASPECT[1]):
+        return f"fy / fx = {fy / fx:.3g}, outside {list(ASPECT)}{hint}"
+    fov = math.degrees(2 * math.atan(W / (2 * fx)))
+    if not (FOV_DEG[0] <= fov <= FOV_DEG[1]):
+        return (
+            f"fx = {fx:.1f} px gives a {fov:.1f} deg horizontal field of view on a "
+            f"{W:.0f} px wide image, outside {list(FOV_DEG)} deg{hint}"
+        )
+    return None
 
 
 # --------------------------------------------------------------------------- files

@@ -92,3 +92,25 @@ def test_yaml_bombs_tags_cycles_and_special_files_are_refused(tmp_path):
     # ok.yaml expands to 13 nodes: the root, 2 keys, and the 5-node block twice.
     assert load_yaml(ok, max_nodes=13)["other"]["fy"] == 600
     _refused("more than 12 YAML nodes", load_yaml, ok, max_nodes=12)
+
+
+def test_intrinsics_plausible_for_real_cameras_and_refused_with_their_cause():
+    from squeeze_jax.schema import intrinsics_problem as problem
+
+    # The paper's D435 at 640x480, the UR5e cell's Azure Kinect, the shared recording.
+    assert problem(614.0474, 614.0447, 320.4499, 244.8173, 640, 480) is None
+    assert problem(605.0, 605.0, 638.5, 366.5, 1280, 720) is None
+    assert problem(1352.02747, 1356.14287, 789.67065, 627.2995, 1600, 1200) is None
+    # The recording's intrinsics on its images downscaled to 800x600, and to 1280x960.
+    msg = problem(1352.02747, 1356.14287, 789.67065, 627.2995, 800, 600)
+    assert msg.startswith("the principal point (789.7, 627.3) is outside the 800x600 image")
+    assert "were the images resized? Then scale fx, fy, cx, cy by 0.49" in msg
+    msg = problem(1352.02747, 1356.14287, 789.67065, 627.2995, 1280, 960)
+    assert "12 % / 15 % of the 1280x960 image from its centre" in msg and "by 0.789" in msg
+    # Written [cx, cy, fx, fy]; a resolution written [height, width].
+    assert "given as [cx, cy, fx, fy]?" in problem(320.45, 244.82, 614.05, 614.04, 640, 480)
+    assert "resolution written [height, width]?" in problem(614.0, 614.0, 320.4, 244.8, 480, 640)
+    # Aspect and field of view.
+    assert problem(614.0, 1400.0, 320.0, 240.0, 640, 480).startswith("fy / fx = 2.28")
+    assert "field of view" in problem(0.5, 0.5, 320.0, 240.0, 640, 480)
+    assert problem(float("nan"), 614.0, 320.0, 240.0, 640, 480).startswith("need finite")
