@@ -4,10 +4,17 @@
 overrides in memory (the MJCF on disk is never edited) the camera's pose, intrinsics and
 resolution, the end-effector site, the ArUco target's size and pose on the tool and the
 home configuration, compiles it, and returns a ``Cell``: the ``Scene`` with the cell's
-episode box, data-generation box and action step sizes beside it. Before anything trains
-it checks that every name exists, that the chain is one the compiler takes, that the
-camera sees the episode box and that IK reaches it, and raises a ``CellError`` naming the
-field otherwise. The schema is in ``docs/cell.md``; the shipped cells live in ``cells/``.
+episode box, data-generation box and action step sizes beside it. The schema is in
+``docs/cell.md``; the shipped cells live in ``cells/``.
+
+No silent wrong cell: every field is typed and ranged before anything is compiled
+(``squeeze_jax.schema``: a bool is not a number, ``[480, 640]`` is checked against the
+intrinsics, a key nobody reads is refused at every level), lengths that look like
+millimetres and angles that look like degrees are refused with a unit hint, intrinsics
+must be plausible for the resolution (``schema.intrinsics_problem``), and ``check_cell``
+refuses a camera that does not really see the gripper and the marker (inside the image,
+20 px or more across, 5 cm to 20 m away) or a box IK does not reach. Each refusal is a
+``CellError`` whose message starts with the file and the field: ``ur5e.yaml: camera.pose:``.
 
 Units are those of the rest of the library: metres, radians, pixels. A pose is
 ``[x, y, z, rx, ry, rz]`` with ``R = Rz(rz) @ Ry(ry) @ Rx(rx)`` (``sj.PoseRanges``'s
@@ -17,10 +24,14 @@ pose6, scipy's ``from_euler("xyz")``). The camera pose is that of its optical fr
 
 from __future__ import annotations
 
+import collections
 import dataclasses
-import functools
+import hashlib
+import math
+import threading
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -28,12 +39,28 @@ from scipy.spatial.transform import Rotation
 
 from squeeze_jax.sampling import PoseRanges
 from squeeze_jax.scene import Scene, _world_T, base_world_T, load_scene
+from squeeze_jax.schema import Fields, SchemaError, intrinsics_problem, load_yaml
 
 __all__ = ["Cell", "CellError", "load_cell", "cell_from_dict", "check_cell", "shipped_cells"]
 
-_KEYS = {"name", "description", "mjcf", "site", "camera", "target", "home", "ranges", "steps"}
-_CAMERA_KEYS = {"name", "pose", "intrinsics", "resolution"}
-_TARGET_KEYS = {"type", "dictionary", "id", "size", "pose", "site"}
+_TOP = (("mjcf", "camera", "ranges"), ("name", "description", "site", "target", "home", "steps"))
+_CAMERA = (("pose", "intrinsics", "resolution"), ("name",))
+_TARGET = ((), ("type", "dictionary", "id", "size", "pose", "site"))
+_RANGES = (("episode", "data"), ())
+_BOX = (("low", "high"), ())
+_STEPS = ((), ("t", "r"))
+# Plausibility of lengths and angles (metres, radians): beyond these a value is in another
+# unit, and the message says which one it looks like.
+MAX_CAMERA_DISTANCE = 10.0  # m, camera from the robot base (a cell is a room, not a hall)
+MAX_TARGET_OFFSET = 1.0  # m, marker frame from the tool frame (the plate is on the tool)
+MAX_BOX_POSITION = 10.0  # m, a box bound from the base
+MARKER_SIDE = (0.005, 2.0)  # m
+MAX_ANGLE = 2 * math.pi  # rad; 90 (degrees) is not an angle in radians
+MAX_STEP = (0.2, 0.5)  # m, rad: one action
+# What "the camera sees it" means in check_cell: every point inside the image (10 px in),
+# at a distance a camera resolves, and large enough in the image for an estimator.
+MIN_APPARENT_PX = 20.0  # px across: an ArUco 4x4 marker is 6 cells, ~3 px a cell
+VIEW_DEPTH = (0.05, 20.0)  # m, camera to gripper / marker
 # A value this close to the MJCF's is not an override, so the scene stays bit for bit
 # (MuJoCo stores intrinsics in float32: 1e-3 px).
 _SAME = 1e-9  # m, rad
@@ -41,8 +68,9 @@ _SAME_PX = 1e-3
 _HERE = Path(__file__).resolve().parent
 
 
-class CellError(ValueError):
-    """A cell file that cannot be used; the message names the file and the field."""
+class CellError(SchemaError):
+    """A cell file that cannot be used; the message names the file and the field
+    (a ``SchemaError``, so a ``ValueError``)."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -81,39 +109,216 @@ def _err(where: str, field: str, msg: str) -> CellError:
     return CellError(f"{where}: {field}: {msg}")
 
 
-def _numbers(where, field, v, n: int, what: str) -> np.ndarray:
-    try:
-        a = np.asarray(v, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise _err(where, field, f"need {what}, got {v!r}") from None
-    if a.shape != (n,) or not np.all(np.isfinite(a)):
-        raise _err(where, field, f"need {what}, got {v!r}")
-    return a
+def _mapping(f: Fields, field: str, v, keys, *, optional: bool = False) -> dict:
+    """A mapping with the ``keys = (required, optional)`` of its level; an optional
+    mapping may be absent or null (``{}``)."""
+    if optional and v is None:
+        return {}
+    return f.mapping(field, v, required=keys[0], optional=keys[1])
 
 
-def _pose(where, field, v) -> np.ndarray:
-    """A pose6 as a 4x4 transform (float64)."""
-    p = _numbers(where, field, v, 6, "6 numbers [x, y, z, rx, ry, rz] (m, rad)")
-    if np.any(np.abs(p[3:]) > 4 * np.pi):
-        raise _err(where, field, f"angles {p[3:].tolist()} look like degrees; give radians")
+def _angles(f: Fields, field: str, a: np.ndarray) -> None:
+    if np.any(np.abs(a) > MAX_ANGLE):
+        raise f.fail(
+            field,
+            f"angles {np.round(a, 4).tolist()} are beyond 2 pi: they look like degrees; "
+            "angles are radians",
+        )
+
+
+def _pose(f: Fields, field: str, v, *, max_dist: float, of: str) -> np.ndarray:
+    """A pose6 ``[x, y, z, rx, ry, rz]`` (m, rad) as a 4x4 transform (float64); its
+    position at most ``max_dist`` metres from the frame it is given in (``of``)."""
+    p = f.numbers(field, v, 6, what="6 numbers [x, y, z, rx, ry, rz] (m, rad)")
+    _angles(f, field, p[3:])
+    dist = float(np.linalg.norm(p[:3]))
+    if dist > max_dist:
+        raise f.fail(
+            field,
+            f"the position {p[:3].tolist()} is {dist:.4g} m from {of} (at most {max_dist:g} m "
+            "is plausible); lengths are metres: millimetres or centimetres?",
+        )
     T = np.eye(4)
     T[:3, :3] = Rotation.from_euler("xyz", p[3:]).as_matrix()
     T[:3, 3] = p[:3]
     return T
 
 
-def _box(where, field, v) -> PoseRanges:
-    if not isinstance(v, dict) or set(v) != {"low", "high"}:
-        raise _err(where, field, f"need {{low: [6 numbers], high: [6 numbers]}}, got {v!r}")
-    lo = _numbers(where, f"{field}.low", v["low"], 6, "6 numbers [x, y, z, rx, ry, rz]")
-    hi = _numbers(where, f"{field}.high", v["high"], 6, "6 numbers [x, y, z, rx, ry, rz]")
+def _box(f: Fields, field: str, v) -> PoseRanges:
+    """A box ``{low: pose6, high: pose6}`` of tool poses in the base (m, rad)."""
+    v = _mapping(f, field, v, _BOX)
+    ends = {}
+    for k in ("low", "high"):
+        a = f.numbers(f"{field}.{k}", v[k], 6, what="6 numbers [x, y, z, rx, ry, rz] (m, rad)")
+        _angles(f, f"{field}.{k}", a[3:])
+        if np.any(np.abs(a[:3]) > MAX_BOX_POSITION):
+            raise f.fail(
+                f"{field}.{k}",
+                f"positions {a[:3].tolist()} beyond {MAX_BOX_POSITION:g} m of the base; "
+                "lengths are metres: millimetres or centimetres?",
+            )
+        ends[k] = a
+    lo, hi = ends["low"], ends["high"]
     if np.any(hi < lo):
-        raise _err(where, field, f"low {lo.tolist()} must be <= high {hi.tolist()}")
-    if np.any(np.abs(np.concatenate([lo[3:], hi[3:]])) > 4 * np.pi):
-        raise _err(where, field, "rotation bounds look like degrees; give radians")
-    if np.any(np.abs(np.concatenate([lo[:3], hi[:3]])) > 10):
-        raise _err(where, field, "position bounds beyond 10 m: give metres")
+        i = int(np.argmax(hi < lo))
+        raise f.fail(
+            field,
+            f"low {lo.tolist()} must be <= high {hi.tolist()} (entry {i}: low and high swapped?)",
+        )
     return PoseRanges(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Parsed:
+    """A cell file's fields, typed and ranged (nothing read from the MJCF yet)."""
+
+    name: str | None
+    mjcf: Path
+    site: str
+    camera_name: str | None
+    T_R_C: np.ndarray  # (4, 4) optical frame in the base
+    intrinsics: tuple[float, float, float, float]  # fx, fy, cx, cy (px)
+    resolution: tuple[int, int]  # W, H (px)
+    target_given: bool
+    target_site: str
+    target_size: float | None  # m
+    T_E_M: np.ndarray | None  # (4, 4) marker in the tool frame
+    home: np.ndarray | None  # (n,) rad (m for a slide)
+    episode: PoseRanges
+    data: PoseRanges
+    step_t: float | None
+    step_r: float | None
+
+
+def _parse(spec, base_dir: Path, where: str) -> _Parsed:
+    """Every field of a cell file typed, ranged and in its unit, or a ``CellError``."""
+    f = Fields(where, CellError)
+    if not isinstance(spec, dict):
+        raise CellError(f"{where}: a cell file is a mapping of keys, got {type(spec).__name__}")
+    spec = _mapping(f, "", spec, _TOP)
+    name = spec.get("name")
+    name = None if name is None else f.string("name", name)
+    if spec.get("description") is not None:
+        f.string("description", spec["description"], what="a text")
+    rel = f.string("mjcf", spec["mjcf"], what="the path of an MJCF (or URDF) file")
+    mjcf = Path(base_dir) / rel
+    if not mjcf.is_file():
+        raise f.fail("mjcf", f"no such file {mjcf}")
+    site = spec.get("site")
+    site = "tool_frame" if site is None else f.string("site", site)
+
+    cam = _mapping(f, "camera", spec["camera"], _CAMERA)
+    cam_name = cam.get("name")
+    cam_name = None if cam_name is None else f.string("camera.name", cam_name)
+    T_R_C = _pose(f, "camera.pose", cam["pose"], max_dist=MAX_CAMERA_DISTANCE, of="the robot base")
+    fx, fy, cx, cy = (
+        float(x)
+        for x in f.numbers(
+            "camera.intrinsics", cam["intrinsics"], 4, what="[fx, fy, cx, cy] in pixels"
+        )
+    )
+    W, H = (
+        int(x)
+        for x in f.numbers(
+            "camera.resolution",
+            cam["resolution"],
+            2,
+            lo=16,
+            hi=8192,
+            integers=True,
+            what="[width, height] in pixels, two integers",
+        )
+    )
+    problem = intrinsics_problem(fx, fy, cx, cy, W, H)
+    if problem is not None:
+        # Either field can be the wrong one; name the resolution when the intrinsics fit
+        # the image turned by 90 degrees ([height, width]), else the intrinsics.
+        swapped = intrinsics_problem(fx, fy, cx, cy, H, W) is None
+        field = "camera.resolution" if swapped else "camera.intrinsics"
+        if intrinsics_problem(fx, cx, fy, cy, W, H) is None:  # read as [fx, cx, fy, cy]
+            problem += "; they fit as [fx, cx, fy, cy]: K's entries row by row?"
+        raise f.fail(
+            field,
+            f"{problem} (camera.intrinsics [fx, fy, cx, cy] = {[fx, fy, cx, cy]}, "
+            f"camera.resolution [width, height] = {[W, H]})",
+        )
+
+    target = _mapping(f, "target", spec.get("target"), _TARGET, optional=True)
+    target = {k: v for k, v in target.items() if v is not None}
+    if "type" in target:
+        f.string("target.type", target["type"], choices=("aruco",))
+    if "dictionary" in target and target["dictionary"] != "DICT_4X4_50":
+        f.string("target.dictionary", target["dictionary"])
+        raise f.fail(
+            "target.dictionary",
+            f"the renderer draws and the detectors read DICT_4X4_50; got "
+            f"{target['dictionary']!r} (other dictionaries are not supported yet)",
+        )
+    if "id" in target and f.integer("target.id", target["id"], lo=0) != 1:
+        raise f.fail(
+            "target.id", f"the renderer draws and the detectors read id 1, got {target['id']}"
+        )
+    tsite = f.string("target.site", target["site"]) if "site" in target else "marker"
+    size = None
+    if "size" in target:
+        size = f.number(
+            "target.size",
+            target["size"],
+            lo=MARKER_SIDE[0],
+            hi=MARKER_SIDE[1],
+            unit="m, the marker's side",
+            hint="lengths are metres: millimetres or centimetres?",
+        )
+    T_E_M = None
+    if "pose" in target:
+        T_E_M = _pose(
+            f, "target.pose", target["pose"], max_dist=MAX_TARGET_OFFSET, of="the tool frame"
+        )
+
+    home = spec.get("home")
+    if home is not None:
+        if not isinstance(home, list | tuple):
+            raise f.fail("home", f"one joint angle (rad) per joint, got {home!r}")
+        home = f.numbers("home", home, len(home), what="one joint angle (rad) per joint")
+
+    ranges = _mapping(f, "ranges", spec["ranges"], _RANGES)
+    episode = _box(f, "ranges.episode", ranges["episode"])
+    data = _box(f, "ranges.data", ranges["data"])
+
+    steps = _mapping(f, "steps", spec.get("steps"), _STEPS, optional=True)
+    step = {}
+    for k, hi, unit, other in (
+        ("t", MAX_STEP[0], "m", "millimetres"),
+        ("r", MAX_STEP[1], "rad", "degrees"),
+    ):
+        if steps.get(k) is not None:
+            step[k] = f.number(
+                f"steps.{k}",
+                steps[k],
+                lo=0.0,
+                hi=hi,
+                lo_open=True,
+                unit=unit,
+                hint=f"one action's step, in {unit}: {other}?",
+            )
+    return _Parsed(
+        name,
+        mjcf,
+        site,
+        cam_name,
+        T_R_C,
+        (fx, fy, cx, cy),
+        (W, H),
+        bool(target),
+        tsite,
+        size,
+        T_E_M,
+        home,
+        episode,
+        data,
+        step.get("t"),
+        step.get("r"),
+    )
 
 
 def _set_pose(elem, T: np.ndarray) -> None:
@@ -131,8 +336,11 @@ def _set_pose(elem, T: np.ndarray) -> None:
 def load_cell(path, *, check: bool = True, dtype=jnp.float32) -> Cell:
     """Read the cell file ``path`` (YAML) and compile its scene; see the module docstring.
 
-    ``check`` runs ``check_cell`` (a few seconds: IK on 256 poses of the episode box).
-    A shipped cell may be named without its folder (``load_cell("ur5e")``).
+    ``check`` runs ``check_cell`` (IK on 256 poses of the episode box; the first cell of
+    an arm compiles the check, seconds, later ones reuse it). A shipped cell may be named
+    without its folder (``load_cell("ur5e")``). Cells are cached by content: the cell
+    file's bytes and those of the MJCF and every file it names (``<include>``, meshes,
+    textures), so an edited MJCF gives the new scene in the same process.
     """
     p = Path(path)
     if not p.exists() and p.suffix == "" and str(path) in shipped_cells():
@@ -140,22 +348,86 @@ def load_cell(path, *, check: bool = True, dtype=jnp.float32) -> Cell:
     if not p.exists():
         have = ", ".join(shipped_cells()) or "none"
         raise CellError(f"{path}: no such cell file (shipped cells: {have})")
-    return _cached(str(p.resolve()), p.stat().st_mtime_ns, check, jnp.dtype(dtype).name)
-
-
-@functools.lru_cache(maxsize=8)
-def _cached(path: str, mtime: int, check: bool, dtype: str) -> Cell:
-    import yaml
-
-    del mtime  # part of the cache key: an edited file is read again
-    p = Path(path)
-    try:
-        spec = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise CellError(f"{p}: not valid YAML ({e})") from e
-    return cell_from_dict(
-        spec, base_dir=p.parent, where=str(p), check=check, dtype=jnp.dtype(dtype), path=p
+    where = str(p)
+    before = _file_digest([p])
+    spec = load_yaml(p, where=where, error=CellError)
+    files = [p, *_model_files(p.parent, spec)]
+    key = (str(p.resolve()), before, _file_digest(files[1:]), bool(check), jnp.dtype(dtype).name)
+    with _CACHE_LOCK:
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key]
+    cell = cell_from_dict(
+        spec, base_dir=p.parent, where=where, check=check, dtype=jnp.dtype(dtype), path=p
     )
+    # Kept only if nothing changed while it was built (else the key would lie).
+    if _file_digest([p]) == before and _file_digest(files[1:]) == key[2]:
+        with _CACHE_LOCK:
+            _CACHE[key] = cell
+            while len(_CACHE) > _CACHE_SIZE:
+                _CACHE.popitem(last=False)
+    return cell
+
+
+_CACHE: collections.OrderedDict = collections.OrderedDict()
+_CACHE_SIZE = 8
+_CACHE_LOCK = threading.Lock()
+
+
+def _file_digest(paths) -> str:
+    """SHA-256 of the files' names and bytes (a missing file counts as its name only)."""
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(str(p).encode() + b"\0")
+        try:
+            h.update(Path(p).read_bytes())
+        except OSError:
+            h.update(b"<unreadable>")
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def _model_files(base_dir: Path, spec, limit: int = 4096) -> list[Path]:
+    """The MJCF a cell file names and every file it reads: ``<include file=...>``
+    (recursively) and every ``file*=`` attribute (meshes, textures, height fields, skins),
+    looked up beside the MJCF, beside the including file and in the compiler's
+    ``meshdir``/``texturedir``/``assetdir``; a name found in several of them counts
+    each (a superset of what MuJoCo reads is a safe cache key). Sorted; [] when the cell
+    names no MJCF (``cell_from_dict`` refuses that)."""
+    import xml.etree.ElementTree as ET
+
+    rel = spec.get("mjcf") if isinstance(spec, dict) else None
+    if not isinstance(rel, str) or not rel:
+        return []
+    main = Path(base_dir) / rel
+    xml_files, names, dirs = [], set(), {main.parent}
+    todo, seen = [main], set()
+    while todo and len(seen) < limit:
+        p = todo.pop()
+        rp = p.resolve()
+        if rp in seen or not p.is_file():
+            continue
+        seen.add(rp)
+        xml_files.append(p)
+        dirs.add(p.parent)
+        try:
+            root = ET.parse(p).getroot()
+        except (ET.ParseError, OSError, ValueError):
+            continue  # MuJoCo reports it when it compiles
+        for el in root.iter():
+            if el.tag == "compiler":
+                for a in ("meshdir", "texturedir", "assetdir"):
+                    if el.get(a):
+                        dirs.add(main.parent / el.get(a))
+            for a, v in el.attrib.items():
+                if not a.startswith("file") or not v:
+                    continue
+                if el.tag == "include":
+                    todo += [main.parent / v, p.parent / v]
+                else:
+                    names.add(v)
+    assets = {d / n for d in dirs for n in names if (d / n).is_file()}
+    return sorted(set(xml_files) | assets, key=str)
 
 
 def cell_from_dict(
@@ -168,70 +440,26 @@ def cell_from_dict(
     path: Path | None = None,
 ) -> Cell:
     """Build a ``Cell`` from the parsed contents of a cell file (paths relative to
-    ``base_dir``; ``where`` names the source in error messages)."""
-    if not isinstance(spec, dict):
-        raise CellError(f"{where}: a cell file is a mapping of keys, got {type(spec).__name__}")
-    unknown = set(spec) - _KEYS
-    if unknown:
-        raise _err(where, sorted(unknown)[0], f"unknown key (known: {sorted(_KEYS)})")
-    for key in ("mjcf", "camera", "ranges"):
-        if key not in spec:
-            raise _err(where, key, "missing (required: mjcf, camera, ranges)")
-    mjcf = Path(base_dir) / str(spec["mjcf"])
-    if not mjcf.exists():
-        raise _err(where, "mjcf", f"no such file {mjcf}")
-    cam = spec["camera"]
-    if not isinstance(cam, dict):
-        raise _err(where, "camera", f"a mapping with {sorted(_CAMERA_KEYS)}, got {cam!r}")
-    if set(cam) - _CAMERA_KEYS:
-        raise _err(where, f"camera.{sorted(set(cam) - _CAMERA_KEYS)[0]}", "unknown key")
-    for key in ("pose", "intrinsics", "resolution"):
-        if key not in cam:
-            raise _err(where, f"camera.{key}", "missing (required: pose, intrinsics, resolution)")
-    ranges = spec["ranges"]
-    if not isinstance(ranges, dict) or set(ranges) != {"episode", "data"}:
-        raise _err(where, "ranges", "need the two boxes ranges.episode and ranges.data")
-    episode = _box(where, "ranges.episode", ranges["episode"])
-    data = _box(where, "ranges.data", ranges["data"])
-    steps = spec.get("steps") or {}
-    if not isinstance(steps, dict) or set(steps) - {"t", "r"}:
-        raise _err(where, "steps", f"need {{t: metres, r: radians}}, got {steps!r}")
-    step_t = steps.get("t")
-    step_r = steps.get("r")
-    for k, v, hi in (("t", step_t, 0.2), ("r", step_r, 0.5)):
-        if v is not None and not (isinstance(v, int | float) and 0 < v <= hi):
-            raise _err(where, f"steps.{k}", f"a number in (0, {hi}] (m or rad), got {v!r}")
-
+    ``base_dir``; ``where`` names the source in error messages). Every field is checked
+    (``docs/cell.md``'s schema) before MuJoCo compiles anything."""
+    c = _parse(spec, Path(base_dir), where)
+    mjcf = c.mjcf
     try:
         ms = mujoco.MjSpec.from_file(str(mjcf))
         m0 = ms.compile()
     except Exception as e:  # MuJoCo's compiler errors
         raise _err(where, "mjcf", f"MuJoCo could not compile {mjcf} ({e})") from e
-    site = str(spec.get("site", "tool_frame"))
+    site = c.site
     if mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, site) < 0:
         names = [m0.site(i).name for i in range(m0.nsite)]
         raise _err(where, "site", f"no site {site!r} in {mjcf.name} (sites: {names})")
     cams = [m0.camera(i).name for i in range(m0.ncam)]
-    cam_name = cam.get("name", cams[0] if len(cams) == 1 else None)
+    cam_name = c.camera_name if c.camera_name is not None else (cams[0] if len(cams) == 1 else None)
     if cam_name is None or cam_name not in cams:
         raise _err(where, "camera.name", f"no camera {cam_name!r} in {mjcf.name} (cameras: {cams})")
-    target = spec.get("target") or {}
-    if not isinstance(target, dict) or set(target) - _TARGET_KEYS:
-        raise _err(where, "target", f"a mapping with keys among {sorted(_TARGET_KEYS)}")
-    tsite = str(target.get("site", "marker"))
-    if target and mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, tsite) < 0:
+    tsite = c.target_site
+    if c.target_given and mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, tsite) < 0:
         raise _err(where, "target.site", f"no site {tsite!r} in {mjcf.name}")
-    if target.get("type", "aruco") != "aruco":
-        raise _err(
-            where, "target.type", f"only 'aruco' is rendered and detected, got {target['type']!r}"
-        )
-    if target.get("dictionary", "DICT_4X4_50") != "DICT_4X4_50" or target.get("id", 1) != 1:
-        raise _err(
-            where,
-            "target.dictionary",
-            "the renderer draws and the detectors read "
-            "DICT_4X4_50 id 1; other dictionaries are not supported yet",
-        )
 
     # Chain errors (free or ball joints, unknown geoms) surface here, naming the joint.
     try:
@@ -246,6 +474,9 @@ def cell_from_dict(
         )
     except ValueError as e:
         raise _err(where, "mjcf", str(e).removeprefix("path: ")) from e
+    home = c.home
+    if home is not None:
+        _check_home(where, home, s0)
     d0 = mujoco.MjData(m0)
     d0.qpos[:] = 0.0
     mujoco.mj_kinematics(m0, d0)
@@ -253,26 +484,9 @@ def cell_from_dict(
 
     changed = False
     # ---- camera: pose of the optical frame in R, intrinsics, resolution.
-    T_R_C = _pose(where, "camera.pose", cam["pose"])
-    fx, fy, cx, cy = _numbers(
-        where, "camera.intrinsics", cam["intrinsics"], 4, "[fx, fy, cx, cy] in pixels"
-    )
-    W, H = (
-        int(v)
-        for v in _numbers(
-            where, "camera.resolution", cam["resolution"], 2, "[width, height] in pixels"
-        )
-    )
-    if not (16 <= W <= 8192 and 16 <= H <= 8192) or list(cam["resolution"]) != [W, H]:
-        raise _err(
-            where, "camera.resolution", f"two integers in [16, 8192], got {cam['resolution']!r}"
-        )
-    if not (fx > 0 and fy > 0 and 0 <= cx <= W and 0 <= cy <= H):
-        raise _err(
-            where,
-            "camera.intrinsics",
-            f"fx, fy > 0 and the principal point inside the {W}x{H} image, got {[fx, fy, cx, cy]}",
-        )
+    T_R_C = c.T_R_C
+    fx, fy, cx, cy = c.intrinsics
+    W, H = c.resolution
     from squeeze_jax.scene import camera_numpy
 
     T_W_R = base_world_T(m0, site)
@@ -304,7 +518,7 @@ def cell_from_dict(
         changed = True
 
     # ---- target: the ArUco plate's side and pose on the tool.
-    if "size" in target or "pose" in target:
+    if c.target_size is not None or c.T_E_M is not None:
         t_id = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, tsite)
         e_id = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, site)
         body = int(m0.site_bodyid[t_id])
@@ -312,18 +526,10 @@ def cell_from_dict(
         T_W_E = _world_T(m0, d0, "site", e_id)
         T_B_M0 = np.linalg.inv(T_W_B) @ _world_T(m0, d0, "site", t_id)
         T_B_M = T_B_M0
-        if "pose" in target:
-            T_B_M = np.linalg.inv(T_W_B) @ T_W_E @ _pose(where, "target.pose", target["pose"])
+        if c.T_E_M is not None:
+            T_B_M = np.linalg.inv(T_W_B) @ T_W_E @ c.T_E_M
         side0 = float(s0.marker_side)
-        side = side0
-        if "size" in target:
-            side = target["size"]
-            if not (isinstance(side, int | float) and 0.005 <= side <= 2.0):
-                raise _err(
-                    where,
-                    "target.size",
-                    f"the marker side in metres, in [0.005, 2], got {side!r} (mm?)",
-                )
+        side = side0 if c.target_size is None else c.target_size
         if np.abs(T_B_M - T_B_M0).max() > _SAME or abs(side - side0) > _SAME:
             scale = side / side0
             for g in range(m0.ngeom):
@@ -349,23 +555,20 @@ def cell_from_dict(
             raise _err(where, "camera", f"MuJoCo could not compile the edited model ({e})") from e
     else:
         m = mujoco.MjModel.from_xml_path(str(mjcf))  # exactly what load_scene reads
-    home = spec.get("home")
-    if home is not None:
-        home = _numbers(where, "home", home, s0.n_joints, f"{s0.n_joints} joint angles (rad)")
     try:
         scene = load_scene(
             mjcf, mj_model=m, site=site, camera=cam_name, target=tsite, q_home=home, dtype=dtype
         )
     except ValueError as e:
         field = "home" if str(e).startswith("q_home") else "mjcf"
-        raise _err(where, field, str(e)) from e
+        raise _err(where, field, str(e).removeprefix("q_home: ")) from e
     cell = Cell(
-        str(spec.get("name", Path(where).stem)),
+        c.name if c.name is not None else Path(where).stem,
         scene,
-        episode,
-        data,
-        None if step_t is None else float(step_t),
-        None if step_r is None else float(step_r),
+        c.episode,
+        c.data,
+        c.step_t,
+        c.step_r,
         path,
         spec,
     )
@@ -374,7 +577,75 @@ def cell_from_dict(
     return cell
 
 
+def _check_home(where: str, home: np.ndarray, s0: Scene) -> None:
+    """``home``: one value per joint, hinges in radians (not degrees)."""
+    n = s0.n_joints
+    if home.shape != (n,):
+        raise _err(
+            where,
+            "home",
+            f"{n} joint angles (rad), one per joint {list(s0.joint_names)}, got {len(home)}",
+        )
+    types = s0.joint_types or ("hinge",) * n
+    hinge = np.array([t == "hinge" for t in types])
+    if np.any(np.abs(home[hinge]) > MAX_ANGLE):
+        raise _err(
+            where,
+            "home",
+            f"{np.round(home, 4).tolist()}: hinge angles beyond 2 pi look like degrees; "
+            "joint angles are radians",
+        )
+
+
 # --------------------------------------------------------------------------- checks
+
+
+def _marker_corners_M(side):
+    """(4, 3) corners of the marker's black square in its frame M (m)."""
+    h = side / 2
+    return jnp.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+
+def _seen(sc: Scene, T_C_X, points_X, margin_px):
+    """(...,) bool, (...,) px, (...,) m: every point inside the image ``margin_px`` in, at
+    a depth in ``VIEW_DEPTH``, and the points spanning ``MIN_APPARENT_PX`` or more (their
+    larger extent in pixels); the extent and the median depth."""
+    from squeeze_jax import camera
+
+    uv, z = camera._project(sc.K, T_C_X, points_X)
+    inside = jnp.all(camera.in_image(uv, z, sc.image_size, margin_px), -1)
+    near = jnp.all((z >= VIEW_DEPTH[0]) & (z <= VIEW_DEPTH[1]), -1)
+    extent = jnp.max(jnp.max(uv, -2) - jnp.min(uv, -2), -1)
+    return inside & near & (extent >= MIN_APPARENT_PX), extent, jnp.median(z, -1)
+
+
+@jax.jit
+def _check_poses(sc: Scene, p6, margin_px):
+    """The per-pose measures of ``check_cell`` for pose6 samples ``p6`` (n, 6); one
+    compilation per scene structure (the scene is an argument, not a closure)."""
+    from squeeze_jax import kinematics, se3, validity
+
+    n = p6.shape[0]
+    T_R_E = se3._from_pose6(p6)
+    T_C_E = sc.T_C_R @ T_R_E
+    view = validity._in_view(sc, T_R_E, margin_px)
+    grip, grip_px, grip_z = _seen(sc, T_C_E, sc.keypoints_E, margin_px)
+    T_C_M = T_C_E @ se3._inverse(sc.T_6_E) @ sc.T_6_M
+    corners = _marker_corners_M(sc.marker_side).astype(sc.K.dtype)
+    mark, mark_px, mark_z = _seen(sc, T_C_M, corners, margin_px)
+    res = kinematics._ik(sc, jnp.broadcast_to(sc.q_home, (n, sc.n_joints)), T_R_E, 30)
+    v = validity._validity(sc, res.q, 0.0, margin_px)
+    return dict(
+        in_view=view,
+        gripper_seen=grip,
+        gripper_px=grip_px,
+        gripper_m=grip_z,
+        marker_seen=mark,
+        marker_px=mark_px,
+        marker_m=mark_z,
+        reachable=res.ok,
+        valid=res.ok & v.valid & grip,
+    )
 
 
 def check_cell(
@@ -389,30 +660,35 @@ def check_cell(
     """Check that the camera sees the episode box and that IK reaches it.
 
     ``n`` poses are drawn from the episode box (a fixed ``seed``: this is a property of the
-    cell, not of a run). ``in_view``: the share whose 9 gripper keypoints project inside
-    the image (10 px in); ``reachable``: the share IK reaches from home (30 iterations,
-    0.1 mm, 0.05°); ``valid``: reachable, collision free and in view, the env's test at
-    reset. Raises a ``CellError`` naming ``camera.pose`` if fewer than ``min_view`` are in
-    view and ``ranges.episode`` if fewer than ``min_reach`` are reachable.
-    """
-    import jax
+    cell, not of a run). The camera *sees* the gripper at a pose when its 9 keypoints
+    project inside the image (10 px in), lie 5 cm to 20 m in front of the camera and span
+    20 px or more (``MIN_APPARENT_PX``; a gripper 1000 m away projects inside the image
+    as a dot, which the env's ``in_view`` alone would count); the same for the marker's
+    4 corners. Returned (shares of the ``n`` poses, medians over them):
 
-    from squeeze_jax import kinematics, se3, validity
+    - ``in_view``: the env's test at reset (keypoints inside the image);
+    - ``gripper_seen``, ``marker_seen``; ``gripper_px``, ``marker_px`` (px across) and
+      ``gripper_m``, ``marker_m`` (m from the camera);
+    - ``reachable``: IK reaches the pose from home (30 iterations, 0.1 mm, 0.05°);
+    - ``valid``: reachable, collision free, in view and seen.
+
+    Raises a ``CellError`` naming ``ranges.episode`` if fewer than ``min_reach`` are
+    reachable, ``camera.pose`` if the gripper is seen at fewer than ``min_view``, and
+    ``target.pose`` (``target`` if the file gives no pose) if the marker is.
+    """
     from squeeze_jax.sampling import sample_pose6
 
     sc = cell.scene
+    if sc.kinematics == "chain":
+        sc = sc.replace(mj_model=None)  # the chain needs no MjModel: one compile per arm
     p6 = sample_pose6(jax.random.PRNGKey(seed), (n,), cell.ranges, sc.q_low.dtype)
-
-    @jax.jit
-    def run(p6):
-        T = se3._from_pose6(p6)
-        view = validity._in_view(sc, T, 10.0)
-        res = kinematics._ik(sc, jnp.broadcast_to(sc.q_home, (n, sc.n_joints)), T, 30)
-        v = validity._validity(sc, res.q, 0.0, 10.0)
-        return view, res.ok, res.ok & v.valid
-
-    view, reach, valid = (float(np.mean(np.asarray(x))) for x in run(p6))
-    out = {"n": n, "in_view": view, "reachable": reach, "valid": valid}
+    m = {k: np.asarray(v) for k, v in _check_poses(sc, p6, 10.0).items()}
+    out = {"n": n}
+    for k in ("in_view", "gripper_seen", "marker_seen", "reachable", "valid"):
+        out[k] = float(np.mean(m[k]))
+    for k in ("gripper_px", "marker_px", "gripper_m", "marker_m"):
+        out[k] = round(float(np.median(m[k])), 3)
+    reach, valid = out["reachable"], out["valid"]
     if reach < min_reach:
         raise _err(
             where,
@@ -421,13 +697,26 @@ def check_cell(
             f"the box's poses (need >= {100 * min_reach:.0f} %); shrink the box, move "
             "it into the arm's reach, or change home",
         )
-    if view < min_view:
+    for what, field in (
+        ("gripper", "camera.pose"),
+        ("marker", "target.pose" if _target_pose_given(cell.spec) else "target"),
+    ):
+        share = out[f"{what}_seen"]
+        if share >= min_view:
+            continue
+        px, dist = out[f"{what}_px"], out[f"{what}_m"]
+        hint = (
+            "; is camera.pose or target.pose in millimetres?"
+            if dist > VIEW_DEPTH[1] or px < MIN_APPARENT_PX
+            else "; point the camera at the box or move the box"
+        )
         raise _err(
             where,
-            "camera.pose",
-            f"the camera sees the gripper at {100 * view:.0f} % "
-            f"of the episode box's poses (need >= {100 * min_view:.0f} %); point it at "
-            "the box or move the box",
+            field,
+            f"the camera sees the {what} at {100 * share:.0f} % of the episode box's poses "
+            f"(need >= {100 * min_view:.0f} %: inside the image, {VIEW_DEPTH[0]:g} to "
+            f"{VIEW_DEPTH[1]:g} m away, >= {MIN_APPARENT_PX:g} px across); its median "
+            f"distance is {dist:.4g} m and its median size {px:.3g} px{hint}",
         )
     if valid < 0.05:
         raise _err(
@@ -437,3 +726,8 @@ def check_cell(
             "are reachable, collision free and in view",
         )
     return out
+
+
+def _target_pose_given(spec) -> bool:
+    t = spec.get("target") if isinstance(spec, dict) else None
+    return isinstance(t, dict) and t.get("pose") is not None
