@@ -13,6 +13,12 @@ dropped (with the reason), a bootstrap gives 95 % intervals, and the recommended
 result is written to ``--out``: ``calibration.json``, ``calibration.yaml``,
 ``residuals.png``, with the same numbers printed as a table and the
 ``static_transform_publisher`` line a ROS user pastes.
+
+It never exits 0 with a calibration no correct model would give: a result whose residuals
+are beyond the plausibility gate (``squeeze_jax.recorded.calibrate.Gate``, docs/handeye.md)
+is refused (exit 3) with the likely cause (quaternions written scalar-first, poses
+inverted, the wrong setup), and nothing but ``refused.json`` (the numbers, for a
+diagnosis) is written. Bad files and arguments exit 2 with the file and field named.
 """
 
 from __future__ import annotations
@@ -25,8 +31,32 @@ from pathlib import Path
 import numpy as np
 
 
+def _positive(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number, got {s!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"a finite number > 0, got {s!r}")
+    return v
+
+
+def _int_at_least(lo: int):
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"an integer, got {s!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"an integer >= {lo}, got {v}")
+        return v
+
+    return parse
+
+
 def parser() -> argparse.ArgumentParser:
     from squeeze_jax.handeye import HAND_EYE_METHODS
+    from squeeze_jax.recorded.calibrate import Gate
 
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -53,14 +83,41 @@ def parser() -> argparse.ArgumentParser:
         "keeps (both motions turning by 17.25-116.42 deg), which reproduces "
         "cv2.calibrateHandEye's tsai, as easy_handeye uses it",
     )
-    ap.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples (200)")
+    ap.add_argument(
+        "--bootstrap", type=_int_at_least(20), default=200, help="bootstrap resamples (200; >= 20)"
+    )
     ap.add_argument(
         "--consensus-k",
-        type=float,
+        type=_positive,
         default=4.0,
-        help="drop a sample beyond median + k * 1.4826 MAD of the others (4)",
+        help="drop a sample beyond median + k * 1.4826 MAD of the others (4; > 0)",
     )
-    ap.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    ap.add_argument("--seed", type=_int_at_least(0), default=0, help="bootstrap seed")
+    g = ap.add_argument_group(
+        "plausibility gate", "refuse a result whose kept samples' residuals exceed these"
+    )
+    gate = Gate()
+    g.add_argument(
+        "--max-residual-mm",
+        type=_positive,
+        default=None,
+        help=f"rms translation residual (default: {1e3 * gate.t_m:.0f} mm, or "
+        f"{100 * gate.t_rel:.0f} %% of the median camera-target distance if larger)",
+    )
+    g.add_argument(
+        "--max-residual-deg",
+        type=_positive,
+        default=None,
+        help=f"rms rotation residual (default {np.degrees(gate.r_rad):.0f} deg)",
+    )
+    g.add_argument(
+        "--max-reprojection",
+        type=_positive,
+        default=None,
+        metavar="FRACTION",
+        help=f"rms reprojection of the target corners through the calibration, as a share of "
+        f"the image diagonal (default {gate.reproj_frac})",
+    )
     ap.add_argument("--base-frame", default="base_link", help="ROS frame of the robot base")
     ap.add_argument("--tool-frame", default="tool0", help="ROS frame of the tool")
     ap.add_argument(
@@ -120,10 +177,15 @@ def main(argv=None) -> int:
     ap = parser()
     args = ap.parse_args(argv)
     import yaml
-    from tqdm.auto import tqdm
 
-    from squeeze_jax.recorded import ManifestError, detect, from_easy_handeye, load_manifest
-    from squeeze_jax.recorded.calibrate import CalibrationError, calibrate_recording
+    from squeeze_jax.recorded import ManifestError, from_easy_handeye, load_manifest
+    from squeeze_jax.recorded.calibrate import (
+        CalibrationError,
+        Gate,
+        ImplausibleCalibration,
+        calibrate_manifest,
+        measure,
+    )
     from squeeze_jax.training import atomic_write_text
 
     try:
@@ -136,39 +198,52 @@ def main(argv=None) -> int:
     except ManifestError as e:
         print(f"calibrate.py: error: {e}", file=sys.stderr)
         return 2
-    T_R_E, T_C_M, names, failed = [], [], [], []
-    for s in tqdm(m.samples, desc="detect", unit="image", disable=None):
-        if s.T_C_M is not None:
-            T_R_E.append(s.T_R_E), T_C_M.append(s.T_C_M), names.append(s.name)
-            continue
-        d = detect(s.image, m.target, m.K, m.dist)
-        if d.ok:
-            T_R_E.append(s.T_R_E), T_C_M.append(d.T_C_M), names.append(s.name)
-        else:
-            failed.append({"sample": s.name, "reason": d.reason})
-    print(f"target found in {len(names)} of {len(m.samples)} samples")
-    for f in failed:
-        print(f"  not used: sample {f['sample']}: {f['reason']}")
-    if not names:
-        print(
-            f"calibrate.py: error: the {m.target['type']} target was found in none of the "
-            f"{len(m.samples)} images; check target.dictionary, the sizes and the "
-            "intrinsics",
-            file=sys.stderr,
-        )
-        return 2
+    d = Gate()
+    gate = Gate(
+        t_m=d.t_m if args.max_residual_mm is None else 1e-3 * args.max_residual_mm,
+        t_rel=d.t_rel if args.max_residual_mm is None else 1e-9,
+        r_rad=d.r_rad
+        if args.max_residual_deg is None
+        else float(np.deg2rad(args.max_residual_deg)),
+        reproj_frac=d.reproj_frac if args.max_reprojection is None else args.max_reprojection,
+    )
     try:
-        cal = calibrate_recording(
-            np.array(T_R_E),
-            np.array(T_C_M),
-            setup=m.setup,
-            names=names,
+        meas = measure(m, progress=True)
+        names, failed = meas.names, meas.failed
+        print(f"target found in {len(names)} of {len(m.samples)} samples")
+        for f in failed:
+            print(f"  not used: sample {f['sample']}: {f['reason']}")
+        cal, _ = calibrate_manifest(
+            m,
+            measurements=meas,
             method=args.method,
             tsai_pairs=args.tsai_pairs,
             consensus_k=args.consensus_k,
             bootstrap=args.bootstrap,
             seed=args.seed,
+            gate=gate,
         )
+    except ManifestError as e:
+        print(f"calibrate.py: error: {e}", file=sys.stderr)
+        return 2
+    except ImplausibleCalibration as e:
+        print(f"calibrate.py: error: {e}", file=sys.stderr)
+        args.out.mkdir(parents=True, exist_ok=True)
+        c = e.calibration
+        doc = {
+            "refused": str(e),
+            "setup": m.setup,
+            "method": c.method,
+            "plausibility": c.plausibility,
+            "T_fixed_refused": _T_dict(c.T_fixed),
+            "samples_used": c.used,
+            "samples_dropped": c.dropped,
+            "samples_without_target": failed,
+            "manifest": str(args.manifest),
+        }
+        atomic_write_text(args.out / "refused.json", json.dumps(doc, indent=2))
+        print(f"wrote {args.out}/refused.json (no calibration)", file=sys.stderr)
+        return 3
     except CalibrationError as e:
         print(f"calibrate.py: error: {e}", file=sys.stderr)
         return 2
@@ -215,6 +290,7 @@ def main(argv=None) -> int:
         "samples_used": cal.used,
         "samples_dropped": cal.dropped,
         "samples_without_target": failed,
+        "plausibility": cal.plausibility,
         "methods": {
             k: {
                 "T_fixed": _T_dict(v["T_fixed"]),

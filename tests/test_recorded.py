@@ -339,7 +339,7 @@ def test_easy_handeye_samples_import_in_its_frame_conventions(setup, tmp_path):
     with pytest.raises(ManifestError, match="calibration_type: empty"):
         from_easy_handeye(path)
     assert from_easy_handeye(path, setup=setup).setup == setup
-    with pytest.raises(ManifestError, match="robot: need translation"):
+    with pytest.raises(ManifestError, match=r"samples\[3\].robot.rotation: missing"):
         doc["samples"][3]["robot"].pop("rotation")
         path.write_text(yaml.safe_dump(doc))
         from_easy_handeye(path, setup=setup)

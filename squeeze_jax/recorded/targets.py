@@ -2,7 +2,10 @@
 
 ``detect(image, target, K, dist)`` returns a ``Detection``: ``T_C_M`` (the target frame M
 in the camera, OpenCV's board frame), the image points used, the PnP reprojection rms,
-and ``ok`` with a ``reason`` when the target is not found. Targets (``Manifest.target``):
+and ``ok`` with a ``reason`` when the target is not found. An image path that cannot be
+read (missing, a folder or a FIFO, empty, truncated, not an image) or an OpenCV error is a
+detection that failed with its reason, never an exception: one bad file is one sample not
+used. ``read_image`` reads one file that way. Targets (``Manifest.target``):
 
 * ``aruco``: one marker of a ``cv2.aruco`` dictionary (ArUco and AprilTag families) by
   id, side ``size_m``; sub-pixel corners, ``SOLVEPNP_IPPE_SQUARE``; M at the marker's centre.
@@ -16,14 +19,16 @@ and ``ok`` with a ``reason`` when the target is not found. Targets (``Manifest.t
 from __future__ import annotations
 
 import dataclasses
+import stat
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-__all__ = ["Detection", "detect", "read_gray"]
+__all__ = ["Detection", "detect", "read_gray", "read_image"]
 
 MIN_CHARUCO_CORNERS = 6
+MAX_IMAGE_BYTES = 1 << 30  # an image file larger than 1 GiB is not a calibration image
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,10 +41,37 @@ class Detection:
     reason: str = ""
 
 
-def read_gray(path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+def read_image(path) -> tuple[np.ndarray | None, str]:
+    """``(gray uint8 image, "")``, or ``(None, why)`` for a file that is missing, not a
+    regular file (a folder; a FIFO, which would block a reader), empty, larger than
+    ``MAX_IMAGE_BYTES``, or not an image OpenCV decodes (truncated, random bytes)."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError as e:
+        return None, f"cannot read {p} ({e.strerror or e})"
+    if not stat.S_ISREG(st.st_mode):
+        what = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+        return None, f"{p} is {what}, not an image"
+    if st.st_size == 0:
+        return None, f"{p} is empty"
+    if st.st_size > MAX_IMAGE_BYTES:
+        return None, f"{p} is {st.st_size} bytes, larger than {MAX_IMAGE_BYTES}"
+    try:
+        data = np.frombuffer(p.read_bytes(), np.uint8)
+        img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    except (OSError, cv2.error) as e:
+        return None, f"cannot decode {p} ({' '.join(str(e).split())[:120]})"
     if img is None:
-        raise ValueError(f"image: cannot read {path}")
+        return None, f"{p} is not an image OpenCV can decode (truncated or another format?)"
+    return img, ""
+
+
+def read_gray(path) -> np.ndarray:
+    """The image at ``path`` in grey levels; ``ValueError`` with the reason if unreadable."""
+    img, why = read_image(path)
+    if img is None:
+        raise ValueError(f"image: {why}")
     return img
 
 
@@ -76,8 +108,25 @@ def charuco_board(target: dict):
 
 
 def detect(image, target: dict, K, dist=None, *, max_rms_px: float = 3.0) -> Detection:
-    """The target's pose in the camera from one image (a path or a uint8 array)."""
-    img = read_gray(image) if isinstance(image, str | Path) else np.asarray(image)
+    """The target's pose in the camera from one image (a path or a uint8 array); a path
+    that cannot be read, or an OpenCV error, gives a failed detection with the reason."""
+    if isinstance(image, str | Path):
+        img, why = read_image(image)
+        if img is None:
+            return _fail(why)
+    else:
+        img = np.asarray(image)
+        if img.dtype != np.uint8 or img.ndim not in (2, 3):
+            raise ValueError(
+                f"image: a uint8 (H, W) or (H, W, 3) array, got {img.dtype} {img.shape}"
+            )
+    try:
+        return _detect(img, target, K, dist, max_rms_px)
+    except cv2.error as e:
+        return _fail(f"OpenCV: {' '.join(str(e).split())[:160]}")
+
+
+def _detect(img, target, K, dist, max_rms_px) -> Detection:
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     K = np.asarray(K, np.float64)
