@@ -124,6 +124,10 @@ class MarkerParams:
     mount_error_deg: float = 0.0
     max_view_deg: float = 80.0  # beyond this the marker is not detected
     margin_px: float = 2.0
+    # Below this perimeter, as a share of the image's larger side, the marker is not
+    # detected: OpenCV's ArucoDetector default (minMarkerPerimeterRate 0.03: 19 px at
+    # 640x480). A marker far away (a camera pose given in millimetres) is then invalid.
+    min_perimeter_rate: float = 0.03
     pnp_iters: int = 10
     max_rms_px: float = 3.0
 
@@ -419,7 +423,9 @@ def _make_marker(seed: int, p: MarkerParams):
         )
         uv_hat = uv + p.shrink_px * inward + sigma * jax.random.normal(key, uv.shape, uv.dtype)
         seen = jnp.all(camera.in_image(uv_hat, z, scene.image_size, p.margin_px))
-        return {"uv": uv_hat, "detected": seen & (cos_view > cos_max)}
+        perimeter = jnp.sum(jnp.linalg.norm(uv_hat - jnp.roll(uv_hat, 1, axis=0), axis=-1))
+        big = perimeter >= p.min_perimeter_rate * max(scene.image_size)
+        return {"uv": uv_hat, "detected": seen & big & (cos_view > cos_max)}
 
     def solve(scene: Scene, q, m):
         del q

@@ -114,6 +114,25 @@ def test_marker_seen_edge_on_is_not_detected(scene, poses):
     assert not bool(jnp.all(valid))
 
 
+def test_marker_too_small_in_the_image_is_not_detected(scene, poses, compiled):
+    """A camera 1000 times further away (its pose given in millimetres) sees the 20 cm
+    marker as a dot inside the image: OpenCV's detector needs a perimeter of 3 % of the
+    image's larger side, so the marker surrogate says invalid (it said valid, with an ADD
+    of 599 m: issue 29, item 12)."""
+    T_far = scene.T_C_R.at[:3, 3].multiply(1000.0)
+    far = scene.replace(T_C_R=T_far)
+    T, valid = compiled("marker")(jax.random.PRNGKey(0), poses.q)
+    assert bool(jnp.all(valid))  # at the real distance: all 16 detected
+    est = estimators.make("marker")
+    m = est.measurements(jax.random.PRNGKey(0), far, poses.q)
+    uv = m["uv"]
+    perim = jnp.sum(jnp.linalg.norm(uv - jnp.roll(uv, 1, axis=-2), axis=-1), -1)
+    assert bool(jnp.all(perim < 0.03 * 640)), perim
+    T, valid = est(jax.random.PRNGKey(0), far, poses.q)
+    chex.assert_tree_all_finite(T)
+    assert not bool(jnp.any(valid))
+
+
 def test_keypoint_occlusion_raises_the_noise_of_hidden_corners(scene, poses):
     est = estimators.make("keypoint")
     m = est.measurements(jax.random.PRNGKey(0), scene, poses.q)
