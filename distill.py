@@ -11,7 +11,13 @@ on held-out poses and on the 12 moves from held-out episode starts. Each estimat
 folder gets surrogate.msgpack, config.json, fit_log.jsonl, validation.json,
 validation.md, fit.png and samples/ (the rendered samples, no images). Several
 estimators that read the same frames share one render per sample and get DIR/<name>/.
-Interrupted runs resume from the sample shards already written.
+Interrupted runs resume from the sample shards already written. A collection whose first
+200 frames are all invalid for an estimator stops there, with the statuses and the likely
+cause (``needs_marker`` / ``needs_depth``).
+
+``module:function`` is imported because you named it on this command line; a name in a
+file (a surrogate's or a run's config.json) is never imported
+(``squeeze_jax.perception.image_estimators``).
 
 Then: python train.py --estimator distilled --estimator-path DIR[/NAME]
 """
@@ -29,7 +35,9 @@ import numpy as np
 
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="distill.py",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument(
         "--image-estimator",
@@ -112,9 +120,13 @@ def main(argv=None) -> int:
     command = "python distill.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     t0 = time.time()
     try:
+        for spec in args.image_estimator:  # the user's own module:function: imported here
+            C.import_image_estimator(spec)
         jobs = P.plan_jobs(args.image_estimator, args.out, family=args.family)
     except C.CollectError as e:
         ap.error(str(e))
+    from squeeze_jax.distill.model import SurrogateError
+
     try:
         P.run(
             jobs,
@@ -131,7 +143,7 @@ def main(argv=None) -> int:
             command=command,
             along=along,
         )
-    except (C.CollectError, FileNotFoundError, PermissionError) as e:
+    except (C.CollectError, SurrogateError, FileNotFoundError, PermissionError) as e:
         print(f"distill.py: error: {e}", file=sys.stderr)
         return 2
     print(f"done in {time.time() - t0:.0f} s")

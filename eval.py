@@ -27,6 +27,7 @@ Reports are written atomically. A thin CLI over squeeze_jax.report.
     python eval.py --model models/depth --render --image-estimator keypoint_cnn_rgbd
     python eval.py --model models/distilled/marker/agent --render   # the distilled estimator's
     python eval.py --model runs/mine/agent --render --image-estimator mypkg.pose:estimate
+    python eval.py --model runs/inloop --image-estimator mypkg.pose:estimate  # trained with it
 
 ``--render`` replaces the jitted surrogate by an image estimator of
 ``squeeze_jax.perception`` on frames from MuJoCo's offscreen renderer:
@@ -39,6 +40,9 @@ Reports are written atomically. A thin CLI over squeeze_jax.report.
   module:function    your own estimate(frame, scene) -> (T_C_E_hat, valid)
 
 A model trained on a distilled surrogate defaults to the estimator it was distilled from.
+A name in a model's files (its config.json, its surrogate's) is looked up among the
+registered estimators and never imported: a downloaded model folder runs no code of its
+own. Your module:function is imported only when you name it with --image-estimator.
 It evaluates the initial pose, the agent, random actions, the model-based baseline and the
 hand-eye oracle (``--methods`` picks; the oracles render all 12 neighbours at every step)
 on the same held-out episodes (Table I rows), and for marker models Table IV's
@@ -237,6 +241,25 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 2
+    spec = dict(env_cfg.estimator_params).get("image_estimator")
+    in_loop = env_cfg.estimator == "rendered" and args.image_estimator == spec
+    stray = args.keypoint_weights or (args.image_estimator and not in_loop)
+    if stray and not (args.render or args.ablation):
+        ap.error(
+            "--image-estimator and --keypoint-weights need --render (without it, "
+            "--image-estimator may only name the estimator a rendered-in-the-loop model "
+            "was trained with)"
+        )
+    if args.image_estimator and ":" in args.image_estimator:
+        # The user's own module:function, named on this command line: imported and
+        # registered here (a name in the model's files is never imported).
+        from squeeze_jax.distill.collect import CollectError, import_image_estimator
+
+        try:
+            import_image_estimator(args.image_estimator)
+        except CollectError as e:
+            print(f"eval.py: error: --image-estimator: {e}", file=sys.stderr)
+            return 2
     if args.estimator_seed is not None or params:
         merged = dict(env_cfg.estimator_params)
         merged.update(params)
@@ -247,7 +270,10 @@ def main(argv=None) -> int:
     try:
         env = sj.make_env(env_cfg)
     except (ValueError, TypeError) as e:
-        print(f"eval.py: error: {e}", file=sys.stderr)
+        where = ""
+        if env_cfg.estimator == "rendered" and str(e).startswith("image_estimator:"):
+            where = f"{args.model / 'config.json'}: env.estimator_params."
+        print(f"eval.py: error: {where}{e}", file=sys.stderr)
         return 2
     out = args.out or (args.model / "eval")
     try:
@@ -262,8 +288,6 @@ def main(argv=None) -> int:
         return _ablation(args, policy, out)
     if args.video and not args.render:
         ap.error("--video needs --render")
-    if (args.image_estimator or args.keypoint_weights) and not args.render:
-        ap.error("--image-estimator and --keypoint-weights need --render")
     if args.render:
         return _rendered(args, argv, policy, env, out)
 
@@ -347,19 +371,32 @@ def _rendered(args, argv, policy, env, out) -> int:
 
     from squeeze_jax import evaluation as E
     from squeeze_jax import report as R
+    from squeeze_jax.distill.collect import CollectError, resolve
     from squeeze_jax.estimators import family_of
     from squeeze_jax.perception import aruco, image_estimators, render, rollout
     from squeeze_jax.training import atomic_write_text
 
     family = family_of(env.config.estimator, env.config.estimator_params)
     default = DEFAULT_IMAGE_ESTIMATOR.get(family)
+    origin = "--image-estimator"
     if env.config.estimator == "distilled":  # the estimator it was distilled from
         from squeeze_jax.distill.model import load
 
-        default = load(dict(env.config.estimator_params)["path"]).config.get("spec")
+        sur = load(dict(env.config.estimator_params)["path"])
+        default, origin = sur.config.get("spec"), f"{Path(sur.folder) / 'config.json'}: spec"
     if env.config.estimator == "rendered":  # the estimator it was trained with
         default = dict(env.config.estimator_params)["image_estimator"]
+        origin = f"{args.model / 'config.json'}: env.estimator_params.image_estimator"
     name = args.image_estimator or default
+    if args.image_estimator:
+        origin = "--image-estimator"
+    if name is not None and name not in image_estimators.IMAGE_ESTIMATORS:
+        try:  # through the registry only: a name from a file never imports code
+            resolve(name)
+        except CollectError as e:
+            msg = str(e).removeprefix("image estimator: ")
+            print(f"eval.py: error: {origin}: {msg}", file=sys.stderr)
+            return 2
     if name is None:
         print(
             f"eval.py: error: {args.model} uses {family!r}; choose an image estimator with "
@@ -384,8 +421,6 @@ def _rendered(args, argv, policy, env, out) -> int:
             if name in image_estimators.IMAGE_ESTIMATORS:
                 img_est = image_estimators.image_estimator(name, **kw)
             else:
-                from squeeze_jax.distill.collect import resolve
-
                 img_est = resolve(name)
         except (FileNotFoundError, ValueError) as e:
             print(f"eval.py: error: {e}", file=sys.stderr)

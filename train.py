@@ -18,6 +18,13 @@ estimator (slow: for short comparison runs).
 
 Writes models/<run>/: config.json, checkpoint.msgpack (after every chunk, atomically),
 log.jsonl, reward_curve.png and policy.msgpack. A thin CLI over squeeze_jax.training.
+
+--resume continues with the run's config.json: a flag given on the command line whose value
+differs from config.json's is refused (flags not given are not compared; --out and
+--no-progress are fine). Every file is checked before anything is written: a checkpoint that
+is unreadable, of another configuration or non-finite is refused, and a finished run is left
+as it is. A chunk that diverges (non-finite parameters) stops the run with the last finite
+checkpoint kept; policy.msgpack is only written from a finite state.
 """
 
 from __future__ import annotations
@@ -201,7 +208,8 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--resume",
         action="store_true",
-        help="continue the run in --out from its checkpoint (its config wins)",
+        help="continue the run in --out from its checkpoint with its config.json; a flag "
+        "given with another value is refused; a finished run is left as it is",
     )
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
@@ -293,6 +301,82 @@ def config_from_args(args):
     return RunConfig(env, s, args.seed)
 
 
+# The config fields (dotted, as squeeze_jax.training.config_diff names them; a field covers
+# its sub-fields) that each flag sets: --resume refuses a flag given on the command line
+# whose fields differ from the run's config.json. A flag in neither table is refused too.
+FLAG_FIELDS = {
+    "estimator": ("env.estimator",),
+    "estimator_path": ("env.estimator_params.path",),
+    "image_estimator": ("env.estimator_params.image_estimator",),
+    "estimator_seed": ("env.estimator_seed",),
+    "estimator_param": ("env.estimator_params",),  # its keys other than the two above
+    "step_t": ("env.step_t",),
+    "step_r_deg": ("env.step_r",),
+    "rotation_mode": ("env.rotation_mode",),
+    "max_steps": ("env.max_steps",),
+    "cell": ("env.cell", "env.ranges", "env.obs_ref_rpy_R", "env.step_t", "env.step_r"),
+    "kinematics": ("env.kinematics",),
+    "no_step_index": ("env.include_step",),
+    "reward_points": ("env.reward_points",),
+    "reward": ("env.reward",),
+    "preset": ("sac.total_env_steps", "sac.updates_per_step", "env.reward_points", "env.reward"),
+    "steps": ("sac.total_env_steps",),
+    "num_envs": ("sac.num_envs",),
+    "chunk_steps": ("sac.chunk_steps",),
+    "batch_size": ("sac.batch_size",),
+    "buffer_size": ("sac.buffer_size",),
+    "lr": ("sac.actor_lr", "sac.critic_lr", "sac.alpha_lr"),
+    "gamma": ("sac.gamma",),
+    "tau": ("sac.tau",),
+    "hidden": ("sac.hidden",),
+    "learning_starts": ("sac.learning_starts",),
+    "updates_per_step": ("sac.updates_per_step",),
+    "target_entropy": ("sac.target_entropy",),
+    "init_alpha": ("sac.init_alpha",),
+    "seed": ("seed",),
+}
+RESUME_FLAGS = {"resume", "out", "no_progress"}  # fine with --resume, whatever their values
+
+
+def explicit_flags(argv) -> set[str]:
+    """The dests of the flags given in ``argv`` (``None``: ``sys.argv``), whatever their
+    values: a second parse in which every default is ``SUPPRESS`` keeps only those."""
+    ap = parser()
+    for action in ap._actions:  # (set_defaults would put SUPPRESS in the namespace)
+        action.default = argparse.SUPPRESS
+    return set(vars(ap.parse_args(argv)))
+
+
+def resume_conflicts(given: set[str], cfg, disk) -> list[str]:
+    """``--flag (field: VALUE given, VALUE in config.json)`` for each flag in ``given`` that
+    sets a field where ``cfg`` (from the command line) and ``disk`` (config.json) differ."""
+    from squeeze_jax.training import config_diff
+
+    diff = config_diff(disk, cfg)
+    cell = diff.get("env.cell", (None, None))
+    if all(isinstance(c, str) for c in cell) and os.path.realpath(cell[0]) == os.path.realpath(
+        cell[1]
+    ):
+        del diff["env.cell"]  # the same file, spelt another way
+    out = []
+    for dest in sorted(given - RESUME_FLAGS):
+        flag = "--" + dest.replace("_", "-")
+        if dest not in FLAG_FIELDS:
+            out.append(f"{flag} (not compared with config.json: give it without --resume)")
+            continue
+        hit = [
+            f"{k}: {b!r} given, {a!r} in config.json"
+            for k, (a, b) in diff.items()
+            if any(k == f or k.startswith(f + ".") for f in FLAG_FIELDS[dest])
+            and not (
+                dest == "estimator_param" and k.rsplit(".", 1)[-1] in ("path", "image_estimator")
+            )
+        ]
+        if hit:
+            out.append(f"{flag} ({'; '.join(hit)})")
+    return out
+
+
 def main(argv=None) -> int:
     ap = parser()
     args = ap.parse_args(argv)
@@ -304,10 +388,30 @@ def main(argv=None) -> int:
         ap.error("--estimator rendered needs --image-estimator NAME|module:function")
     if args.estimator != "rendered" and args.image_estimator:
         ap.error("--image-estimator goes with --estimator rendered")
+    if args.image_estimator and ":" in args.image_estimator:
+        # The user's own module:function, named on this command line: imported and
+        # registered for this process (a name in a run's config.json is never imported).
+        from squeeze_jax.distill.collect import CollectError, import_image_estimator
+
+        try:
+            import_image_estimator(args.image_estimator)
+        except CollectError as e:
+            ap.error(f"--image-estimator: {e}")
     out = args.out or Path("models") / f"{args.estimator}-seed{args.seed}"
     try:
         apply_preset(args)
         cfg = config_from_args(args)
+        if args.resume and (out / "config.json").exists():
+            from squeeze_jax.training import read_config
+
+            given = explicit_flags(argv)
+            bad = resume_conflicts(given, cfg, read_config(out / "config.json"))
+            if bad:
+                ap.error(
+                    f"--resume: flags that disagree with {out / 'config.json'} (a resumed run "
+                    "keeps its configuration: drop them, or train anew in another --out): "
+                    + ", ".join(bad)
+                )
         if not args.resume:
             cfg.validate()
             from squeeze_jax import estimators
@@ -318,8 +422,15 @@ def main(argv=None) -> int:
     from squeeze_jax.training import run
 
     try:
-        run(cfg, out, resume=args.resume, progress=not args.no_progress)
-    except (FileExistsError, FileNotFoundError, PermissionError, ValueError) as e:
+        # On --resume the run's config.json is the configuration (checked above).
+        run(None if args.resume else cfg, out, resume=args.resume, progress=not args.no_progress)
+    except (
+        FileExistsError,
+        FileNotFoundError,
+        PermissionError,
+        ValueError,
+        FloatingPointError,
+    ) as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 2
     return 0

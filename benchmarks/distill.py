@@ -11,7 +11,9 @@
 redone) and prints the table of ``validation.md``: per-pose and per-move Spearman ρ with
 the real estimator's draw-to-draw ceiling, quantiles, KS, repeatability. ``speed`` times
 one estimate of the jitted surrogate (a batch of 1024 configurations) against rendering a
-frame and running the real estimator on it, and prints the ratio. ``along`` takes a folder
+frame and running the real estimator on it, and prints the ratio (a folder distilled from
+your own ``module:function`` needs ``--image-estimator module:function``: the name in its
+config.json is never imported). ``along`` takes a folder
 that ``distill.py --along`` wrote and, on its rendered samples along the agent's own
 trajectories (``samples/along*``), prints each listed surrogate's per-move ρ: the Spearman
 ρ between the surrogate's (median of 32 draws) and the real estimator's (one draw) change
@@ -67,6 +69,13 @@ def cmd_validate(folders):
 
 
 def cmd_speed(folders, n_frames: int = 20):
+    real_fns = {}
+    for f in folders:  # the real estimators, through the registry only (never imported)
+        spec = model.load(f).config["spec"]
+        try:
+            real_fns[f] = collect.resolve(spec)
+        except collect.CollectError as e:
+            raise SystemExit(f"{Path(f) / 'config.json'}: spec: {e}") from None
     scene = sj.load_scene()
     q = np.asarray(sj.sample_initial(scene, jax.random.PRNGKey(7_000_001), 1024).q)
     from squeeze_jax.perception.image_estimators import RenderedEstimator
@@ -85,7 +94,7 @@ def cmd_speed(folders, n_frames: int = 20):
         for i in range(20):
             jax.block_until_ready(fn(jax.random.PRNGKey(i), q))
         t_sur = (time.perf_counter() - t) / (20 * len(q))
-        real = RenderedEstimator(scene, collect.resolve(sur.config["spec"]), strict=True)
+        real = RenderedEstimator(scene, real_fns[f], strict=True)
         real.estimate_one(jax.random.PRNGKey(0), q[0])  # build the renderer, warm up
         t = time.perf_counter()
         for i in range(n_frames):
@@ -150,7 +159,19 @@ def main(argv=None):
     )
     ap.add_argument("what", choices=["validate", "speed", "along", "all"])
     ap.add_argument("folders", nargs="+", type=Path)
+    ap.add_argument(
+        "--image-estimator",
+        action="append",
+        default=[],
+        metavar="module:function",
+        help="speed: import your own estimator that a folder was distilled from (repeatable)",
+    )
     args = ap.parse_args(argv)
+    for spec in args.image_estimator:
+        try:
+            collect.import_image_estimator(spec)
+        except collect.CollectError as e:
+            ap.error(f"--image-estimator: {e}")
     if args.what in ("validate", "all"):
         cmd_validate(args.folders)
     if args.what in ("speed", "all"):

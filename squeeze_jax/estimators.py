@@ -490,7 +490,10 @@ def make(name: str, seed: int = 0, **params) -> Estimator:
     or a distilled surrogate of an image estimator: ``make("distilled", path=DIR)`` with
     ``DIR`` written by ``distill.py`` (``squeeze_jax.distill``); its ``noise`` and
     ``failures`` (in [0, 1], default 1) scale the residual noise and the failure and invalid
-    probabilities (0 and 0: the systematic field alone, ``distill.surrogate``).
+    probabilities (0 and 0: the systematic field alone, ``distill.surrogate``); or
+    ``make("rendered", image_estimator=NAME)``, a real image estimator on rendered images,
+    ``NAME`` registered in this process (``perception.image_estimators``: a name from a file
+    never imports code).
 
     ``seed`` selects the network instance (its bias fields); ``params`` override the
     family's physics parameters (see ``KeypointParams`` etc.) and ``step_t`` / ``step_r``
@@ -508,11 +511,11 @@ def make(name: str, seed: int = 0, **params) -> Estimator:
         params = dict(params)
         spec = params.pop("image_estimator", None)
         if spec is None or params:
-            raise ValueError("params: make('rendered', image_estimator=NAME|'module:function')")
+            raise ValueError("params: make('rendered', image_estimator=NAME) (a registered name)")
         try:
             return make_estimator(spec, int(seed))
         except Exception as e:  # noqa: BLE001 - a bad spec is a bad argument
-            raise ValueError(f"image_estimator: {e}") from e
+            raise ValueError(f"image_estimator: {str(e).removeprefix('image estimator: ')}") from e
     cls, step_t, step_r = FAMILIES[name]
     step_t = float(params.pop("step_t", step_t))
     step_r = float(params.pop("step_r", step_r))

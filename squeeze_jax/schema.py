@@ -245,8 +245,8 @@ def intrinsics_problem(fx, fy, cx, cy, width, height) -> str | None:
         and abs((cy + 0.5) / kH - 0.5) < 0.05
     ):
         causes.append(
-            f"they fit a {kW:.0f}x{kH:.0f} image (about): were the images resized? Then scale fx, fy, "
-            f"cx, cy by {1 / k:.4g}"
+            f"they fit a {kW:.0f}x{kH:.0f} image (about): were the images resized? "
+            f"Then scale fx, fy, cx, cy by {1 / k:.4g}"
         )
     if abs(fx - mx) / W < PRINCIPAL_POINT_TOL and abs(fy - my) / H < PRINCIPAL_POINT_TOL:
         causes.append("fx, fy look like the image centre: given as [cx, cy, fx, fy]?")

@@ -398,14 +398,21 @@ def test_misbehaving_estimator_counted_invalid_and_resumed(tmp_path, scene):
     np.testing.assert_array_equal(res2["status"], res["status"])
 
 
-def test_bad_specs_are_clear_errors():
+def test_bad_specs_are_clear_errors(monkeypatch):
+    from squeeze_jax.perception import image_estimators as IE
+
+    monkeypatch.setattr(IE, "_REGISTERED", {})
+    monkeypatch.setattr(C, "_IMPORTED", set())
     with pytest.raises(C.CollectError, match="neither one of"):
         C.resolve("no_such_estimator")
+    with pytest.raises(C.CollectError, match="not a registered"):
+        C.resolve("numpy.linalg:inv")  # a name never imports
     with pytest.raises(C.CollectError, match="cannot import"):
-        C.resolve("no_such_module_xyz:estimate")
+        C.import_image_estimator("no_such_module_xyz:estimate")
     with pytest.raises(C.CollectError, match="has no"):
-        C.resolve("numpy:no_such_function")
-    assert C.resolve("numpy.linalg:inv") is np.linalg.inv
+        C.import_image_estimator("numpy:no_such_function")
+    assert C.import_image_estimator("numpy.linalg:inv") is np.linalg.inv
+    assert C.resolve("numpy.linalg:inv") is np.linalg.inv  # registered by the import
 
 
 def test_missing_or_corrupt_surrogate_folder(tmp_path, distilled):

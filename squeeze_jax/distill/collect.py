@@ -26,7 +26,9 @@ import numpy as np
 __all__ = [
     "STATUS",
     "CollectError",
+    "STOP_INVALID",
     "resolve",
+    "import_image_estimator",
     "render_settings",
     "frame_seed",
     "collect",
@@ -44,6 +46,13 @@ STATUS = {
     6: "no renderer",
 }
 _SHARD_FORMAT = 1
+# Collection stops when the first STOP_INVALID frames of a split are all invalid for an
+# estimator. An estimator valid on a fraction p of the poses passes with probability
+# 1 - (1 - p)**200: a false stop has odds below 1e-4 for p >= 5 % (the shipped surrogates'
+# fit samples are 95-99 % valid: models/distilled/*/config.json, fit), and one valid on
+# fewer poses gives too few valid samples for a useful fit anyway. 200 frames are 1 % of
+# the default 21 000 of the fit set.
+STOP_INVALID = 200
 
 
 class CollectError(ValueError):
@@ -53,35 +62,89 @@ class CollectError(ValueError):
 # --------------------------------------------------------------------------- estimators
 
 
+def _not_registered(spec: str) -> str:
+    return (
+        f"{spec!r} is not a registered image estimator; names in files never import code. "
+        f"To use your own estimator, pass --image-estimator {spec} (eval.py, train.py, "
+        "distill.py) or register it in Python "
+        "(sj.perception.image_estimators.register_image_estimator)"
+    )
+
+
 def resolve(spec):
-    """The image estimator named by ``spec``: a registered name (``IMAGE_ESTIMATORS``),
-    ``"module:function"`` (imported; ``function`` may be an attribute path), or a callable.
-    """
+    """The image estimator named by ``spec``: a callable (returned as is) or a name
+    registered in this process (``image_estimators.registered_image_estimators()``: the
+    four built-ins, ``register_image_estimator``, or a ``module:function`` that
+    ``import_image_estimator`` imported). Never imports anything: ``spec`` may come from a
+    file (a run's or a surrogate's ``config.json``)."""
     if callable(spec):
         return spec
     if not isinstance(spec, str) or not spec:
         raise CollectError(f"image estimator: a name or 'module:function', got {spec!r}")
-    from squeeze_jax.perception import image_estimators
+    from squeeze_jax.perception import image_estimators as IE
 
-    if spec in image_estimators.IMAGE_ESTIMATORS:
-        return image_estimators.image_estimator(spec)
-    if ":" not in spec:
-        raise CollectError(
-            f"image estimator: {spec!r} is neither one of {image_estimators.IMAGE_ESTIMATORS} "
-            "nor 'module:function'"
-        )
+    if IE.is_registered(spec):
+        return IE.image_estimator(spec)
+    if ":" in spec:
+        raise CollectError(f"image estimator: {_not_registered(spec)}")
+    raise CollectError(
+        f"image estimator: {spec!r} is neither one of {IE.registered_image_estimators()} "
+        "nor 'module:function'"
+    )
+
+
+def _split_spec(spec) -> tuple[str, str]:
+    """(module, attribute path) of ``"module:function"``; both dotted Python names."""
+    if not isinstance(spec, str) or ":" not in spec:
+        raise CollectError(f"image estimator: a name or 'module:function', got {spec!r}")
     mod_name, attr = spec.split(":", 1)
+    for what, name in (("module", mod_name), ("function", attr)):
+        if not name:
+            raise CollectError(f"image estimator {spec!r}: the {what} name is empty")
+        if not all(part.isidentifier() for part in name.split(".")):
+            raise CollectError(
+                f"image estimator {spec!r}: {name!r} is not a dotted {what} name"
+                + (" (relative imports are refused)" if name.startswith(".") else "")
+            )
+    return mod_name, attr
+
+
+def import_image_estimator(spec):
+    """Import the image estimator ``"module:function"`` (``function`` may be an attribute
+    path) and register it under ``spec`` for this process, so that ``resolve`` and
+    ``estimators.make("rendered", image_estimator=spec)`` find it; a registered name is
+    returned as ``resolve`` gives it. The explicit act of a caller: the CLIs call it for
+    their own ``--image-estimator`` argument, never for a name read from a file. Whatever
+    the import does wrong (no such module, a syntax error, an exception the module raises,
+    a missing or non-callable attribute) is a ``CollectError`` naming ``spec`` and the
+    cause."""
+    from squeeze_jax.perception import image_estimators as IE
+
+    if IE.is_registered(spec) or callable(spec):
+        return resolve(spec)
+    if isinstance(spec, str) and ":" not in spec:
+        return resolve(spec)  # the "neither one of" error
+    mod_name, attr = _split_spec(spec)
     try:
         obj = importlib.import_module(mod_name)
-    except ImportError as e:
-        raise CollectError(f"image estimator {spec!r}: cannot import {mod_name!r}: {e}") from e
+    except (Exception, SystemExit) as e:  # noqa: BLE001 - any failure of user code on import
+        what = "cannot import" if isinstance(e, ImportError) else "importing raised"
+        raise CollectError(
+            f"image estimator {spec!r}: {what} {mod_name!r}: {type(e).__name__}: {e}"
+        ) from e
     for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise CollectError(f"image estimator {spec!r}: {mod_name} has no {attr!r}")
-        obj = getattr(obj, part)
+        try:
+            obj = getattr(obj, part)
+        except Exception as e:  # noqa: BLE001 - AttributeError or a module's __getattr__
+            raise CollectError(f"image estimator {spec!r}: {mod_name} has no {attr!r}") from e
     if not callable(obj):
         raise CollectError(f"image estimator {spec!r}: {attr} is not callable")
+    IE.register_image_estimator(spec, obj)
+    _IMPORTED.add(spec)
     return obj
+
+
+_IMPORTED: set = set()  # the specs import_image_estimator imported (re-imported by workers)
 
 
 def spec_name(spec) -> str:
@@ -142,12 +205,16 @@ def run_estimator(estimator, frame, scene) -> tuple[np.ndarray, bool, int, str]:
 _W: dict = {}
 
 
-def _init_worker(specs, marker, depth, color_sigma, depth_sigma_m, renderer=None):
-    """Per process: the scene, the estimators and a renderer (MuJoCo's unless given)."""
+def _init_worker(specs, marker, depth, color_sigma, depth_sigma_m, renderer=None, imports=()):
+    """Per process: the scene, the estimators and a renderer (MuJoCo's unless given).
+    ``imports``: the specs the parent imported explicitly (``import_image_estimator``),
+    imported again in a spawned worker, whose registry starts empty."""
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
     from squeeze_jax.perception.render import Renderer, RenderError
     from squeeze_jax.scene import load_scene
 
+    for spec in imports:
+        import_image_estimator(spec)
     _W["scene"] = load_scene()
     _W["estimators"] = [resolve(s) for s in specs]
     _W["depth"] = depth
@@ -182,8 +249,7 @@ def _run_shard(task):
             T, ok, st, msg = run_estimator(est, frame, _W["scene"])
             T_hat[j, i], valid[j, i], status[j, i] = T, ok, st
             if msg and len(messages) < 20:
-                who = getattr(est, "name", getattr(est, "__name__", f"estimator {j}"))
-                messages.append(f"sample {task['start'] + i} ({who}): {msg}")
+                messages.append(f"sample {task['start'] + i} ({_label(est, j)}): {msg}")
     if r is None:
         messages.append(_W["error"])
     return task["index"], {"T_hat": T_hat, "valid": valid, "status": status}, messages
@@ -208,13 +274,21 @@ def _save_npz_atomic(path: Path, arrays: dict) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _shard_ok(path: Path, q, seeds) -> bool:
+def _shard_ok(path: Path, q, seeds, marker: bool, depth: bool) -> bool:
+    """Whether ``path`` holds the samples of ``q`` and ``seeds`` rendered with (``marker``,
+    ``depth``) (a shard written before the render settings were stored passes on q and
+    seeds alone)."""
     try:
         with np.load(path) as z:
+            rendered = all(
+                k not in z.files or bool(z[k]) == v
+                for k, v in (("marker", marker), ("depth", depth))
+            )
             return (
                 int(z["format"]) == _SHARD_FORMAT
                 and np.array_equal(z["q"], q)
                 and np.array_equal(z["seeds"], seeds)
+                and rendered
             )
     except Exception:  # noqa: BLE001 - a torn or foreign file is redone
         return False
@@ -234,6 +308,7 @@ def collect(
     depth_sigma_m: float | None = None,
     progress: bool = True,
     renderer=None,
+    stop_invalid: int | None = STOP_INVALID,
 ) -> list[dict]:
     """Render every ``q[i]`` with noise seed ``seeds[i]``, run each estimator of ``specs``
     on the frame, and write ``<out_dirs[j]>/samples/<split>_XXXX.npz`` shards.
@@ -244,6 +319,12 @@ def collect(
     own renderer and estimators, so specs must be names or ``module:function``).
     ``renderer``: an object with ``render(q, seed, color_sigma=, depth_sigma_m=, depth=)``
     to use instead of MuJoCo's (one process; tests use it to skip OpenGL).
+
+    ``stop_invalid`` (None: never): when the first that many frames rendered are all
+    invalid for an estimator, the collection stops with a ``CollectError`` that gives the
+    statuses seen and the likely cause (an estimator that reads the marker plate or the
+    depth image rendered without it: ``needs_marker`` / ``needs_depth``); that estimator's
+    shards written by this call are removed, so that a fixed estimator is rerun on them.
     """
     from squeeze_jax.perception.render import COLOR_SIGMA, DEPTH_SIGMA_M
 
@@ -273,7 +354,7 @@ def collect(
     for k, s in enumerate(range(0, len(q), shard_size)):
         qq, ss = q[s : s + shard_size], seeds[s : s + shard_size]
         paths = [d / f"{split}_{k:04d}.npz" for d in dirs]
-        if all(_shard_ok(p, qq, ss) for p in paths):
+        if all(_shard_ok(p, qq, ss, marker, depth) for p in paths):
             done += len(qq)
             continue
         tasks.append({"index": k, "start": s, "q": qq, "seeds": ss, "paths": paths})
@@ -284,10 +365,47 @@ def collect(
         bar = tqdm(total=len(q), initial=done, desc=f"render+estimate {split}", unit="img")
     messages: list[str] = []
     by_index = {t["index"]: t for t in tasks}
+    seen = {"frames": 0, "valid": np.zeros(len(specs), np.int64), "checked": not stop_invalid}
+    seen["status"] = np.zeros((len(specs), len(STATUS)), np.int64)
+    written: list[list[Path]] = [[] for _ in specs]
+
+    def check(res, msgs):
+        """Stop when the first ``stop_invalid`` frames are all invalid for an estimator."""
+        if seen["checked"]:
+            return
+        seen["frames"] += res["valid"].shape[1]
+        seen["valid"] += res["valid"].sum(1)
+        for j in range(len(specs)):
+            seen["status"][j] += np.bincount(res["status"][j], minlength=len(STATUS))
+        if seen["frames"] < stop_invalid:
+            return
+        seen["checked"] = True
+        dead = [j for j in range(len(specs)) if seen["valid"][j] == 0]
+        if not dead:
+            return
+        for j in dead:
+            for p in written[j]:
+                p.unlink(missing_ok=True)
+        if bar is not None:
+            bar.close()
+        j = dead[0]
+        raise CollectError(
+            _all_invalid_message(
+                specs[j],
+                ests[j],
+                j,
+                seen["frames"],
+                seen["status"][j],
+                marker,
+                depth,
+                messages + msgs,
+            )
+        )
 
     def write(index, res, msgs):
         t = by_index[index]
         sl = slice(t["start"], t["start"] + len(t["q"]))
+        check(res, msgs)
         for j, p in enumerate(t["paths"]):
             _save_npz_atomic(
                 p,
@@ -299,17 +417,28 @@ def collect(
                     "T_hat": res["T_hat"][j],
                     "valid": res["valid"][j],
                     "status": res["status"][j],
+                    "marker": np.bool_(marker),
+                    "depth": np.bool_(depth),
                 },
             )
+            written[j].append(p)
         messages.extend(msgs)
         if bar is not None:
             bar.update(len(t["q"]))
 
+    from squeeze_jax.perception.image_estimators import IMAGE_ESTIMATORS
+
     specs_w = [s if isinstance(s, str) else e for s, e in zip(specs, ests)]
     parallel = workers > 1 and len(tasks) > 1 and renderer is None
-    if parallel and all(isinstance(s, str) for s in specs):
+    # A spawned worker builds its estimators from their names: the built-in ones and those
+    # imported by import_image_estimator (imported again there); anything registered
+    # otherwise (a Python object) is run here, in one process.
+    by_name = all(isinstance(s, str) and (s in IMAGE_ESTIMATORS or s in _IMPORTED) for s in specs)
+    if parallel and by_name:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, _init_worker, (list(specs), marker, depth, *noise)) as pool:
+        imports = [s for s in specs if s in _IMPORTED]
+        init = (list(specs), marker, depth, *noise, None, imports)
+        with ctx.Pool(workers, _init_worker, init) as pool:
             for out in pool.imap_unordered(_run_shard, tasks):
                 write(*out)
     else:
@@ -322,6 +451,49 @@ def collect(
             with open(d / f"{split}_messages.txt", "a") as f:
                 f.write("\n".join(messages) + "\n")
     return [load_samples(Path(o), split) for o in out_dirs]
+
+
+def render_hint(marker: bool, depth: bool) -> str:
+    """The likely cause of an estimator that finds nothing on frames rendered with
+    (``marker``, ``depth``): what it may read that was not drawn ("" if both were)."""
+    lines = []
+    if not marker:
+        lines.append(
+            "The frames were rendered without the marker plate: an estimator that reads the "
+            "marker must say so with needs_marker = True (an attribute of its function or "
+            "object)."
+        )
+    if not depth:
+        lines.append(
+            "They were rendered without a depth image (needs_depth = False): one that reads "
+            "frame.depth must not set needs_depth = False."
+        )
+    return " ".join(lines)
+
+
+def _label(est, j: int) -> str:
+    """How the messages name estimator ``j`` (``sample i (LABEL): ...``)."""
+    return str(getattr(est, "name", getattr(est, "__name__", f"estimator {j}")))
+
+
+def _all_invalid_message(spec, est, j, n, status, marker, depth, messages) -> str:
+    """Why the first ``n`` frames were all invalid for estimator ``j`` (``spec``), with the
+    likely cause: the statuses seen, the render settings and its first failure message."""
+    who = spec if isinstance(spec, str) else _label(est, j)
+    seen = ", ".join(f"{STATUS[k]} {int(v)}" for k, v in enumerate(status) if v)
+    lines = [
+        f"image estimator {who}: all of the first {n} frames are invalid ({seen}); the "
+        "collection stopped there and removed the samples this run wrote for it."
+    ]
+    if status[6] == n:  # nothing was rendered: the renderer's error says why
+        return " ".join(lines + [m for m in messages if not m.startswith("sample ")][:1])
+    hint = render_hint(marker, depth)
+    if hint:
+        lines.append(hint)
+    first = [m for m in messages if f"({_label(est, j)}): " in m][:1]
+    if first:
+        lines.append(f"First failure: {first[0]}.")
+    return " ".join(lines)
 
 
 def _true_T_C_E(q) -> np.ndarray:

@@ -182,16 +182,33 @@ def run(
                 "samples": int(len(d["along"]["valid"])),
             }
             train = {k: np.concatenate([train[k], d["along"][k]]) for k in train}
-        fitted = model.fit_and_save(
-            j.folder,
-            train,
-            settings,
-            steps=fit_steps,
-            progress=progress,
-            **(fit_kwargs or {}),
-        )
+        try:
+            fitted = model.fit_and_save(
+                j.folder,
+                train,
+                settings,
+                steps=fit_steps,
+                progress=progress,
+                **(fit_kwargs or {}),
+            )
+        except model.SurrogateError as e:
+            raise model.SurrogateError(_fit_failure(j, train, e)) from e
         validate.validate_and_save(j.folder, fitted, d, j.steps)
     return data
+
+
+def _fit_failure(job, train, e) -> str:
+    """``job``'s fit failed with ``e``: the message, with the samples' statuses and the
+    likely cause."""
+    st = np.bincount(train["status"], minlength=len(C.STATUS))
+    seen = ", ".join(f"{C.STATUS[k]} {int(v)}" for k, v in enumerate(st) if v)
+    few = np.mean(train["valid"]) < 0.05  # the estimator found next to nothing
+    hint = C.render_hint(job.marker, job.depth) if few else ""
+    return (
+        f"{job.folder}: {e} (image estimator {job.spec if isinstance(job.spec, str) else job.name}"
+        f", {len(train['valid'])} samples: {seen}; its messages: "
+        f"{job.folder}/samples/*_messages.txt). {hint}"
+    ).strip()
 
 
 def _collect_along(jobs, data, along, *, seed, workers, progress, renderer):

@@ -1,6 +1,7 @@
 """Rendered estimates inside ``jit``: the real image estimator in the training loop.
 
-``estimators.make("rendered", image_estimator=NAME)`` gives an ``Estimator`` whose every
+``estimators.make("rendered", image_estimator=NAME)`` (``NAME`` registered, never
+imported: ``image_estimators``) gives an ``Estimator`` whose every
 estimate renders the configuration with the paper's image noise (seeded by the key) and
 runs the image estimator on the frame, through ``jax.pure_callback``: the environment,
 ``lax.scan`` and ``vmap`` (one frame after another) work unchanged. It is slow, a
@@ -46,14 +47,17 @@ def _host_estimator(spec: str):
 
 
 def make_estimator(image_estimator: str, seed: int = 0):
-    """The ``Estimator`` that renders and runs ``image_estimator`` (a registered name or
-    ``module:function``) on every call; step sizes are its family's."""
+    """The ``Estimator`` that renders and runs ``image_estimator`` on every call; step sizes
+    are its family's. ``image_estimator`` is a name registered in this process (the four
+    built-ins, ``image_estimators.register_image_estimator``, or a ``module:function`` a
+    command line imported with ``distill.collect.import_image_estimator``): it usually
+    comes from a run's ``config.json``, so it is never imported here."""
     from squeeze_jax import estimators
     from squeeze_jax.distill.collect import resolve
     from squeeze_jax.distill.pipeline import FAMILY_OF
 
     spec = str(image_estimator)
-    resolve(spec)  # a bad spec fails here, at the API boundary
+    resolve(spec)  # a bad or unregistered spec fails here, at the API boundary
     _, step_t, step_r = estimators.FAMILIES[FAMILY_OF.get(spec, "depth")]
 
     def render_and_estimate(key_data, q):

@@ -17,6 +17,13 @@ it), with ``detect(frame, scene)`` giving the same estimate with what it read of
                        analogue
 =====================  ==================================================================
 
+Names are looked up in a registry, never imported: these four, plus what the running
+process registered itself (``register_image_estimator(NAME, estimate)``, or the
+``module:function`` a command-line ``--image-estimator`` imported,
+``distill.collect.import_image_estimator``). A name read from a file (a run's or a
+surrogate's ``config.json``) resolves only through it, so a downloaded model folder
+never runs its own code.
+
 ``RenderedEstimator(scene, NAME)`` gives any of them the jitted estimators' signature,
 ``est(key, scene, q) -> (T_C_E_hat, valid)``: it renders configuration ``q`` with the
 paper's image noise (from ``key``) and estimates from the frame. Host code, not jittable.
@@ -46,9 +53,14 @@ __all__ = [
     "RGBDKeypointEstimator",
     "RenderedEstimator",
     "image_estimator",
+    "is_registered",
+    "register_image_estimator",
+    "registered_image_estimators",
 ]
 
 IMAGE_ESTIMATORS = ("marker", "keypoint_cnn", "keypoint_cnn_tta", "keypoint_cnn_rgbd")
+# What this process registered: name -> estimate(frame, scene) (register_image_estimator).
+_REGISTERED: dict = {}
 TTA_SHIFTS = 4  # keypoint_cnn_tta: 4 x 4 window offsets
 
 
@@ -131,8 +143,40 @@ class RGBDKeypointEstimator:
         return d.T_C_E, d.valid
 
 
+def register_image_estimator(name: str, estimate) -> None:
+    """Register ``estimate(frame, scene) -> (T_C_E_hat, valid)`` under ``name`` for this
+    process, so that names in files (a run's ``config.json``: ``estimators.make("rendered",
+    image_estimator=NAME)``, ``sj.make_env``, ``sj.deploy``) and ``image_estimator(NAME)``
+    find it. The four built-in names cannot be replaced; registering the same callable
+    twice is a no-op, another callable under a taken name an error."""
+    if not isinstance(name, str) or not name.strip() or name != name.strip():
+        raise ValueError(f"name: a non-empty name without surrounding spaces, got {name!r}")
+    if name in IMAGE_ESTIMATORS:
+        raise ValueError(f"name: {name!r} is a built-in image estimator; choose another name")
+    if not callable(estimate):
+        raise ValueError(
+            "estimate: a callable (frame, scene) -> (T_C_E_hat, valid), "
+            f"got {type(estimate).__name__}"
+        )
+    old = _REGISTERED.get(name)
+    if old is not None and old is not estimate:
+        raise ValueError(f"name: {name!r} is already registered to another estimator")
+    _REGISTERED[name] = estimate
+
+
+def is_registered(name) -> bool:
+    """Whether ``name`` is a built-in or registered image estimator of this process."""
+    return isinstance(name, str) and (name in IMAGE_ESTIMATORS or name in _REGISTERED)
+
+
+def registered_image_estimators() -> tuple[str, ...]:
+    """The built-in names, then those this process registered (in order)."""
+    return IMAGE_ESTIMATORS + tuple(_REGISTERED)
+
+
 def image_estimator(name: str, **kwargs):
-    """The image-level estimator ``NAME`` (one of ``IMAGE_ESTIMATORS``):
+    """The image-level estimator ``NAME`` (one of ``IMAGE_ESTIMATORS``, or a name this
+    process registered, ``register_image_estimator``; never imported):
     ``estimate(frame, scene) -> (T_C_E_hat, valid)``.
 
     ``kwargs`` go to its constructor: ``MarkerImageEstimator`` for ``marker``;
@@ -155,7 +199,11 @@ def image_estimator(name: str, **kwargs):
         if name == "keypoint_cnn_tta":
             kp.needs_depth = False  # RGB only; distill.py need not render depth for it
         return RGBDKeypointEstimator(kp, **rgbd_kw) if name == "keypoint_cnn_rgbd" else kp
-    raise ValueError(f"name: one of {IMAGE_ESTIMATORS}, got {name!r}")
+    if is_registered(name):
+        if kwargs:
+            raise ValueError(f"{name}: a registered estimator takes no arguments: {sorted(kwargs)}")
+        return _REGISTERED[name]
+    raise ValueError(f"name: one of {registered_image_estimators()}, got {name!r}")
 
 
 @dataclasses.dataclass(eq=False)
