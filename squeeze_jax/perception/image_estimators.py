@@ -70,7 +70,12 @@ def _rgb(frame):
 
 @dataclasses.dataclass(eq=False)
 class MarkerImageEstimator:
-    """``marker``: ArUco detection and IPPE_SQUARE PnP, then the nominal plate mounting."""
+    """``marker``: ArUco detection and IPPE_SQUARE PnP, then the nominal plate mounting.
+
+    ``detect`` raises ``ValueError`` for a frame that is not of ``scene.image_size``: the
+    scene's intrinsics K are for that size, and PnP with them on another resolution gives
+    a confident pose tens of centimetres off (a caller's mistake, never the image's).
+    """
 
     side_m: float | None = None  # None: the scene's marker side
     max_rms_px: float = 3.0
@@ -78,6 +83,14 @@ class MarkerImageEstimator:
     needs_depth: bool = False
 
     def detect(self, frame, scene: Scene) -> ImageDetection:
+        shape = np.shape(_rgb(frame))[:2]
+        W, H = (int(v) for v in scene.image_size)
+        if tuple(shape) != (H, W):
+            size = "x".join(map(str, shape[::-1])) if len(shape) == 2 else f"shape {shape}"
+            raise ValueError(
+                f"frame: {size} pixels, but scene.image_size is {W}x{H} (its intrinsics K "
+                "are for that size): use frames of that camera, or a scene for this one"
+            )
         K = np.asarray(scene.K, np.float64)
         side = self.side_m if self.side_m is not None else scene.marker_side
         d = aruco.marker_from_image(_rgb(frame), K, side_m=side, max_rms_px=self.max_rms_px)
