@@ -9,9 +9,13 @@ mounting to the end-effector. Use it as ``examples.plain_aruco:estimate``::
         --out runs/plain_aruco
     python train.py --estimator distilled --estimator-path runs/plain_aruco \
         --out runs/plain_aruco/agent
-    python eval.py --model runs/plain_aruco/agent --render
+    python eval.py --model runs/plain_aruco/agent --render \
+        --image-estimator examples.plain_aruco:estimate
 
-Nothing here is special to the project: any importable function with this signature works.
+The last command names the estimator again: a name read from the surrogate's files is
+never imported (docs/distill.md), only one given on the command line (or registered in
+Python with ``sj.perception.register_image_estimator``). Nothing here is special to the
+project: any importable function with this signature works.
 """
 
 from __future__ import annotations

@@ -39,6 +39,7 @@ from squeeze_jax.perception.image_estimators import (
     IMAGE_ESTIMATORS,
     RenderedEstimator,
     image_estimator,
+    register_image_estimator,
 )
 from squeeze_jax.perception.keypoints import KeypointEstimator
 from squeeze_jax.perception.render import Frame, ImageDetection, Renderer, RenderError, gl_backend
@@ -58,6 +59,7 @@ __all__ = [
     "callback",
     "dataset",
     "gl_backend",
+    "register_image_estimator",
     "image_estimator",
     "image_estimators",
     "keypoints",
