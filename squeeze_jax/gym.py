@@ -13,11 +13,20 @@ exactly. Observations are the environment's float32 state (``env.obs_dim``), act
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
 ``SqueezeVectorEnv(config, num_envs)`` steps ``num_envs`` arms in one jitted call and
-resets an arm on the step after it ends (Gymnasium's ``NEXT_STEP`` autoreset: that step
-returns the new episode's first observation, reward 0, not terminated).
+resets an arm on the step after it ends, terminated or truncated (Gymnasium's ``NEXT_STEP``
+autoreset: that step returns the new episode's first observation, reward 0, not ended).
+
+Mistakes are refused, not guessed at: an action must be an integer (a Python ``int``, a numpy
+integer scalar or, for the vector env, an integer array): a bool, a float or a float array is
+a ``ValueError`` naming ``action`` / ``actions``, never truncated to an integer. After
+``SqueezeEnv``'s episode has ended (terminated or truncated), ``step`` raises a
+``RuntimeError`` until ``reset`` (Gymnasium leaves that step undefined; the environment would
+go on paying rewards for an episode that is over).
 """
 
 from __future__ import annotations
+
+import numbers
 
 import gymnasium
 import jax
@@ -40,6 +49,38 @@ def _spaces(env):
     return obs, spaces.Discrete(env.num_actions)
 
 
+def _is_int(x) -> bool:
+    """A Python or numpy integer, or an integer numpy array: not a bool, not a float."""
+    if isinstance(x, bool | np.bool_):
+        return False
+    if isinstance(x, numbers.Integral):
+        return True
+    return isinstance(x, np.ndarray | np.generic) and np.issubdtype(x.dtype, np.integer)
+
+
+def _action(action, n: int) -> int:
+    """One action as a Python int in [0, n), or ``ValueError`` naming ``action``."""
+    if not (_is_int(action) and np.ndim(action) == 0 and 0 <= int(action) < n):
+        raise ValueError(f"action: an integer in [0, {n - 1}], got {action!r}")
+    return int(action)
+
+
+def _actions(actions, num_envs: int, n: int) -> np.ndarray:
+    """``num_envs`` actions as int32 (num_envs,), or ``ValueError`` naming ``actions``: an
+    integer array, or a sequence of integers (a bool or a float among them is refused)."""
+    want = f"actions: {num_envs} integers in [0, {n - 1}], got {actions!r}"
+    try:
+        a = np.asarray(actions)
+    except (ValueError, TypeError):  # a ragged list
+        raise ValueError(want) from None
+    ints = np.issubdtype(a.dtype, np.integer)
+    if ints and not isinstance(actions, np.ndarray):  # a list: [1, True] is an int64 array
+        ints = all(_is_int(x) for x in np.asarray(actions, dtype=object).reshape(-1))
+    if not ints or a.shape != (num_envs,) or not np.all((a >= 0) & (a < n)):
+        raise ValueError(want)
+    return a.astype(np.int32)
+
+
 def _info(info) -> dict:
     """Scalars as Python numbers, arrays (e.g. the estimate) as numpy."""
     out = {}
@@ -60,23 +101,24 @@ class SqueezeEnv(gymnasium.Env):
         self._reset = jax.jit(self.env.reset)
         self._step = jax.jit(self.env.step)
         self._state = None
+        self._ended = False
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._state, obs = self._reset(_key(self.np_random))
+        self._ended = False
         return np.asarray(obs, np.float32), {"reset_ok": bool(self._state.reset_ok)}
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("step: call reset first")
-        if not self.action_space.contains(action):
-            raise ValueError(
-                f"action: an integer in [0, {self.action_space.n - 1}], got {action!r}"
-            )
-        a = jnp.asarray(int(action), jnp.int32)
+        a = jnp.asarray(_action(action, self.action_space.n), jnp.int32)
+        if self._ended:
+            raise RuntimeError("step: the episode has ended (terminated or truncated); call reset")
         self._state, obs, r, _, info = self._step(_key(self.np_random), self._state, a)
         info = _info(info)
         terminated, truncated = bool(info.pop("terminated")), bool(info.pop("truncated"))
+        self._ended = terminated or truncated
         return np.asarray(obs, np.float32), float(r), terminated, truncated, info
 
 
@@ -130,11 +172,7 @@ class SqueezeVectorEnv(VectorEnv):
     def step(self, actions):
         if self._state is None:
             raise RuntimeError("step: call reset first")
-        a = np.asarray(actions)
-        if a.shape != (self.num_envs,) or not np.all((a >= 0) & (a < self.env.num_actions)):
-            raise ValueError(
-                f"actions: {self.num_envs} integers in [0, {self.env.num_actions - 1}], got {a!r}"
-            )
+        a = _actions(actions, self.num_envs, self.env.num_actions)
         ended = jnp.asarray(self._ended)
         self._state, obs, r, term, trunc, info = self._step(
             self._keys(), self._state, jnp.asarray(a, jnp.int32), ended

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -223,3 +226,252 @@ def test_policy_act_checks_obs_and_stops_on_garbage_under_jit():
     a2 = jax.jit(jax.vmap(lambda o, k: pol.act(o, k)))(bad, keys)  # sampled, no flag
     assert a2[1:4].tolist() == [STOP] * 3
     np.testing.assert_array_equal(np.asarray(pol.act(obs, keys[0], True)), greedy)
+
+
+# ------------------------------------------------------------------------------ issue 29
+# Resume reads its files defensively and never makes a run worse (items 20 and 21): a torn
+# last log line is dropped (with a warning), any other bad line names the file and the line;
+# a checkpoint that does not deserialize, is another configuration's or holds non-finite
+# values is refused before anything is written; flags that contradict config.json are
+# refused; a finished run is left untouched and its good policy.msgpack survives a bad
+# checkpoint; a chunk that diverges stops the run with the last finite checkpoint kept.
+
+
+@pytest.fixture(scope="module")
+def half():
+    """The checkpoint bytes and log lines of CFG's run killed after two of its four chunks."""
+    _, fns, run_chunk = training.build(CFG)
+    state = fns.init(jax.random.PRNGKey(CFG.seed))
+    lines = []
+    for _ in range(2):
+        state, m = run_chunk(state)
+        lines.append(json.dumps(training._chunk_line(jax.device_get(m), 0.0)))
+    return serialization.to_bytes(state), lines
+
+
+def _half_run(half, out: Path) -> Path:
+    out.mkdir()
+    (out / "config.json").write_text(json.dumps(training.config_to_dict(CFG)))
+    (out / "checkpoint.msgpack").write_bytes(half[0])
+    (out / "log.jsonl").write_text("".join(x + "\n" for x in half[1]))
+    return out
+
+
+def _files(d: Path) -> dict:
+    """Every file of a folder: name -> (bytes, mtime), temporary files included."""
+    return {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(d.iterdir())}
+
+
+def _poisoned(data: bytes, field: str) -> bytes:
+    """A checkpoint with every floating value of ``field`` (a TrainingState field) NaN."""
+    raw = serialization.msgpack_restore(data)
+    raw[field] = jax.tree_util.tree_map(
+        lambda x: np.full_like(x, np.nan) if np.issubdtype(np.asarray(x).dtype, np.floating) else x,
+        raw[field],
+    )
+    return serialization.msgpack_serialize(raw)
+
+
+def _steps(out: Path) -> list[int]:
+    return [json.loads(x)["env_steps"] for x in (out / "log.jsonl").read_text().splitlines()]
+
+
+# ----------------------------------------------------------------------------- item 20
+
+
+def test_resume_drops_a_torn_last_log_line_and_continues_bit_identically(full_run, half, tmp_path):
+    """Before: json.JSONDecodeError naming no file; the log had to be edited by hand."""
+    out = _half_run(half, tmp_path / "run")
+    with open(out / "log.jsonl", "a") as f:
+        f.write('{"env_steps": 192, "updates": 2')  # killed mid-write: no newline
+    with pytest.warns(RuntimeWarning, match=r"log\.jsonl: line 3: dropped a torn last line"):
+        training.run(CFG, out, resume=True, progress=False, log=None)
+    assert _steps(out) == [64, 128, 192, 256]
+    assert (out / "policy.msgpack").read_bytes() == (full_run / "policy.msgpack").read_bytes()
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('{"env_steps": 64, "episodes": 3}\nnot json\n', r"log\.jsonl: line 2: not JSON"),
+        ('{"env_steps": 64}\n', r"log\.jsonl: line 1: a JSON object with integer env_steps"),
+        ('{"env_steps": 128, "episodes": 1}\n{"env_steps": 64, "episodes": 1}\n', "out of order"),
+    ],
+    ids=["garbage", "no-episodes", "order"],
+)
+def test_resume_refuses_a_bad_log_line_naming_file_and_line(half, tmp_path, text, message):
+    out = _half_run(half, tmp_path / "run")
+    (out / "log.jsonl").write_text(text)
+    before = _files(out)
+    with pytest.raises(ValueError, match=message):
+        training.run(CFG, out, resume=True, progress=False, log=None)
+    assert _files(out) == before
+
+
+@pytest.mark.parametrize("field", ["params", "q_opt_state"])
+def test_resume_refuses_a_non_finite_checkpoint_and_writes_nothing(half, tmp_path, field):
+    """Before: trained to the end and wrote a NaN policy.msgpack."""
+    out = _half_run(half, tmp_path / "run")
+    (out / "checkpoint.msgpack").write_bytes(_poisoned(half[0], field))
+    before = _files(out)
+    with pytest.raises(
+        ValueError, match=rf"checkpoint\.msgpack: non-finite values in {field}\..*nothing was"
+    ):
+        training.run(CFG, out, resume=True, progress=False, log=None)
+    assert _files(out) == before and not (out / "policy.msgpack").exists()
+
+
+def _other_config_checkpoint(data: bytes) -> bytes:
+    """A checkpoint of CFG with hidden (8, 8): its structure, its shapes (zeros)."""
+    other = dataclasses.replace(CFG, sac=dataclasses.replace(TINY, hidden=(8, 8)))
+    _, fns, _ = training.build(other)
+    shapes = jax.eval_shape(fns.init, jax.random.PRNGKey(0))
+    return serialization.to_bytes(
+        jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), shapes)
+    )
+
+
+def _missing_key(data: bytes) -> bytes:
+    raw = serialization.msgpack_restore(data)
+    del raw["alpha_opt_state"]
+    return serialization.msgpack_serialize(raw)
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (
+            _other_config_checkpoint,
+            r"policy\.params\.Dense_0\.bias is float32\[8\] where config\.json gives float32\[16\]",
+        ),
+        (_missing_key, r"does not match config\.json's structure"),
+        (lambda data: data[: len(data) // 2], "not a flax msgpack file"),
+        (lambda data: b"\x00garbage", "not a flax msgpack file"),
+    ],
+    ids=["hidden-8", "missing-key", "truncated", "garbage"],
+)
+def test_resume_refuses_a_checkpoint_that_does_not_fit_the_config(half, tmp_path, make, message):
+    """Before: another configuration's checkpoint ended in a JAX traceback."""
+    out = _half_run(half, tmp_path / "run")
+    (out / "checkpoint.msgpack").write_bytes(make(half[0]))
+    before = _files(out)
+    with pytest.raises(ValueError, match=r"^\S*checkpoint\.msgpack: .*" + message):
+        training.run(CFG, out, resume=True, progress=False, log=None)
+    assert _files(out) == before
+
+
+def test_resume_refuses_a_bad_config_json(half, tmp_path):
+    out = _half_run(half, tmp_path / "run")
+    (out / "config.json").write_text('{"format": 1, "seed": 3}')
+    with pytest.raises(ValueError, match=r"^\S*config\.json: not a valid run config"):
+        training.run(None, out, resume=True, progress=False, log=None)
+
+
+def _train_module():
+    spec = importlib.util.spec_from_file_location("train_cli", ROOT / "train.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_resume_refuses_flags_that_contradict_config_json(full_run, tmp_path, capsys):
+    """Before: --resume with other --estimator, --steps, --hidden silently ignored them."""
+    out = tmp_path / "run"
+    shutil.copytree(full_run, out)
+    before = _files(out)
+    main = _train_module().main
+    argv = ["--resume", "--out", str(out), "--no-progress"]
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--estimator", "depth", "--steps", "256", "--hidden", "32", "32"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2
+    assert "--resume: flags that disagree with" in err
+    assert "--estimator (env.estimator: 'depth' given, 'zero_shot' in config.json)" in err
+    assert "--hidden (sac.hidden: [32, 32] given, [16, 16] in config.json)" in err
+    assert "--steps (" not in err  # 256 is config.json's
+    # An explicit flag at its default value contradicts too (num_envs is 4 here, 8 by default).
+    with pytest.raises(SystemExit):
+        main([*argv, "--num-envs", "8"])
+    assert "--num-envs (sac.num_envs: 8 given, 4 in config.json)" in capsys.readouterr().err
+    assert _files(out) == before
+    # Flags left at their defaults, or given with config.json's values, are no contradiction.
+    assert main(argv) == 0
+    assert main([*argv, "--steps", "256", "--hidden", "16", "16", "--estimator", "zero_shot"]) == 0
+    assert "nothing to resume" in capsys.readouterr().out
+    assert _files(out) == before
+
+
+def test_run_refuses_a_resume_config_other_than_config_json(full_run, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(full_run, out)
+    other = dataclasses.replace(CFG, sac=dataclasses.replace(TINY, hidden=(32, 32)))
+    with pytest.raises(ValueError, match=r"sac\.hidden: \[16, 16\] in config\.json, \[32, 32\]"):
+        training.run(other, out, resume=True, progress=False, log=None)
+
+
+# ----------------------------------------------------------------------------- item 21
+
+
+def test_resume_of_a_finished_run_writes_nothing_and_says_so(full_run, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(full_run, out)
+    before, said = _files(out), []
+    last = training.run(CFG, out, resume=True, progress=False, log=said.append)
+    assert _files(out) == before
+    assert len(said) == 1 and "finished (256 env steps): nothing to resume" in said[0]
+    assert last["env_steps"] == 256
+
+
+def test_resume_with_a_bad_checkpoint_keeps_the_good_policy(full_run, tmp_path):
+    """Before: a finished run whose checkpoint went bad (NaN) had its policy.msgpack
+    overwritten with the NaN policy."""
+    out = tmp_path / "run"
+    shutil.copytree(full_run, out)
+    ckpt = out / "checkpoint.msgpack"
+    ckpt.write_bytes(_poisoned(ckpt.read_bytes(), "params"))
+    before = _files(out)
+    with pytest.raises(ValueError, match="the finished run's policy, is valid and kept"):
+        training.run(CFG, out, resume=True, progress=False, log=None)
+    assert _files(out) == before
+    training.load_policy(out)  # finite, loads
+
+
+def test_resume_writes_a_missing_final_policy_from_the_final_checkpoint(full_run, tmp_path):
+    out = tmp_path / "run"  # killed after the last checkpoint, before policy.msgpack
+    shutil.copytree(full_run, out)
+    (out / "policy.msgpack").unlink()
+    training.run(CFG, out, resume=True, progress=False, log=None)
+    assert (out / "policy.msgpack").read_bytes() == (full_run / "policy.msgpack").read_bytes()
+
+
+def test_a_diverging_chunk_stops_the_run_with_the_last_finite_checkpoint(monkeypatch, tmp_path):
+    """A chunk leaving NaN parameters is not checkpointed (nor logged, nor a policy)."""
+    env, fns, run_chunk = training.build(CFG)
+    calls = []
+
+    def diverging(state):
+        new, m = run_chunk(state)
+        calls.append(1)
+        if len(calls) == 3:
+            new = new.replace(params=jax.tree_util.tree_map(lambda x: x * np.nan, new.params))
+        return new, m
+
+    monkeypatch.setattr(training, "build", lambda cfg: (env, fns, diverging))
+    out = tmp_path / "run"
+    with pytest.raises(
+        FloatingPointError,
+        match=r"chunk 3 of 4 .* non-finite .*checkpoint\.msgpack is kept at env step 128",
+    ):
+        training.run(CFG, out, progress=False, log=None)
+    assert not (out / "policy.msgpack").exists() and _steps(out) == [64, 128]
+    raw = serialization.msgpack_restore((out / "checkpoint.msgpack").read_bytes())
+    assert int(raw["env_steps"]) == 128
+    assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(raw["params"]))
+
+
+def test_every_train_flag_is_compared_on_resume():
+    """A flag train.py gains must say which config fields it sets (or that it is fine with
+    --resume), else --resume refuses it."""
+    mod = _train_module()
+    dests = {a.dest for a in mod.parser()._actions if a.dest != "help"}
+    assert dests == set(mod.FLAG_FIELDS) | mod.RESUME_FLAGS
