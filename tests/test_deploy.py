@@ -25,6 +25,10 @@ def policy():
 
 @pytest.fixture(scope="module")
 def starts(policy):
+    return start_poses(policy)
+
+
+def start_poses(policy):
     """Three start poses in the policy's episode box (pose6 x y z rx ry rz, m and rad)."""
     lo, hi = (np.asarray(x) for x in (policy.config.env.ranges.low, policy.config.env.ranges.high))
     frac = np.array(

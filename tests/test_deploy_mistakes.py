@@ -22,6 +22,7 @@ import cv2
 import jax
 import numpy as np
 import pytest
+from test_deploy import start_poses
 
 import squeeze_jax as sj
 from squeeze_jax import deployment as D
@@ -41,16 +42,7 @@ def scene(policy):
 
 @pytest.fixture(scope="module")
 def starts(policy):
-    """Three start poses in the policy's episode box (as in tests/test_deploy.py)."""
-    lo, hi = (np.asarray(x) for x in (policy.config.env.ranges.low, policy.config.env.ranges.high))
-    frac = np.array(
-        [
-            [0.3, 0.4, 0.5, 0.3, 0.6, 0.5],
-            [0.7, 0.2, 0.3, 0.6, 0.4, 0.2],
-            [0.5, 0.8, 0.6, 0.2, 0.5, 0.8],
-        ]
-    )
-    return np.asarray(sj.se3.from_pose6(lo + frac * (hi - lo)), np.float64)
+    return start_poses(policy)
 
 
 class Cell:

@@ -11,37 +11,14 @@ true pose (as in test_distill).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_distill import FakeRenderer
 
-import squeeze_jax as sj
 from squeeze_jax.distill import collect as C
 from squeeze_jax.distill import pipeline as P
 from squeeze_jax.perception import image_estimators as IE
-
-
-class FakeFrame(NamedTuple):
-    rgb: None
-    depth: None
-    T_C_E: np.ndarray
-    q: np.ndarray
-    seed: int
-
-
-class FakeRenderer:
-    """``render`` returns the true pose instead of an image."""
-
-    def __init__(self):
-        scene = sj.load_scene()
-        self._fk = jax.jit(lambda q: scene.T_C_R @ sj.fk(scene, q))
-
-    def render(self, q, seed, color_sigma=0.0, depth_sigma_m=0.0, depth=True):
-        T = np.asarray(self._fk(jnp.asarray(q, jnp.float32)), np.float64)
-        return FakeFrame(None, None, T, np.asarray(q), int(seed))
 
 
 @pytest.fixture(scope="module")
