@@ -1,7 +1,7 @@
 """The plausibility gate on the real ChArUco recording: the right data, and the usual
 mistakes made with it.
 
-    python examples/recorded_mistakes.py            # about 2 min on 2 cores
+    python examples/recorded_mistakes.py            # 120 s on 2 cores
 
 The recording in ``tests/data`` (ros-industrial's eye-to-hand ChArUco test set, rebuilt as
 full 1600x1200 images) is calibrated as it is, then with each mistake a user makes
