@@ -201,7 +201,7 @@ def main(argv=None) -> int:
     d = Gate()
     gate = Gate(
         t_m=d.t_m if args.max_residual_mm is None else 1e-3 * args.max_residual_mm,
-        t_rel=d.t_rel if args.max_residual_mm is None else 1e-9,
+        t_rel=d.t_rel if args.max_residual_mm is None else 0.0,
         r_rad=d.r_rad
         if args.max_residual_deg is None
         else float(np.deg2rad(args.max_residual_deg)),

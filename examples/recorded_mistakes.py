@@ -51,7 +51,7 @@ def _row(name, cal, ref, verdict):
     p = cal.plausibility
     off = 0.0 if ref is None else np.linalg.norm(cal.T_fixed[:3, 3] - ref[:3, 3])
     px = p.get("reprojection_rms_px", np.nan)
-    share = px / (p["limit_reprojection_px"] / 0.01) if "limit_reprojection_px" in p else np.nan
+    share = px / p.get("image_diagonal_px", np.nan)
     print(
         f"{name:26s} {1e3 * p['rms_t_m']:7.1f} {np.degrees(p['rms_r_rad']):7.2f} "
         f"{px:9.1f} {100 * share:7.2f} % {1e3 * off:8.0f}   {verdict}"

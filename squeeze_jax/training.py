@@ -620,10 +620,7 @@ def load_policy(path) -> Policy:
     for p in (cfg_path, pol_path):
         if not p.exists():
             raise FileNotFoundError(f"load_policy: {p} is missing")
-    try:
-        cfg = config_from_dict(json.loads(cfg_path.read_text()))
-    except (json.JSONDecodeError, KeyError, TypeError) as e:
-        raise ValueError(f"load_policy: {cfg_path} is not a valid run config ({e})") from e
+    cfg = read_config(cfg_path)
     if cfg.env.cell is not None and (path / "cell.yaml").exists():
         cfg = dataclasses.replace(
             cfg, env=dataclasses.replace(cfg.env, cell=str(path / "cell.yaml"))
@@ -646,7 +643,7 @@ def load_policy(path) -> Policy:
             f"load_policy: {pol_path} is corrupted or does not match "
             f"the config ({type(e).__name__}: {e})"
         ) from e
-    leaves = jax.tree_util.tree_leaves(params)
-    if not all(np.all(np.isfinite(np.asarray(x))) for x in leaves):
-        raise ValueError(f"load_policy: {pol_path} holds non-finite parameters")
+    bad = nonfinite_leaves(params)
+    if bad:
+        raise ValueError(f"load_policy: {pol_path} holds non-finite parameters ({_names(bad)})")
     return Policy(cfg, params, nets)

@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from test_recorded import _simulated, rebuild_recording
 
 from squeeze_jax.recorded import ManifestError, detect, from_folder, load_manifest, manifest
-from squeeze_jax.recorded.calibrate import CalibrationError, calibrate_recording
+from squeeze_jax.recorded.calibrate import CalibrationError, calibrate_recording, measure
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,10 +35,9 @@ def folder(tmp_path_factory):
 @pytest.fixture(scope="module")
 def measured(folder):
     """The shared ChArUco recording's 15 detections: (T_R_E, T_C_M)."""
-    m = from_folder(folder)
-    dets = [detect(s.image, m.target, m.K, m.dist) for s in m.samples]
-    T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
-    return T_R_E, np.array([d.T_C_M for d in dets if d.ok])
+    meas = measure(from_folder(folder))
+    assert len(meas.names) == 15
+    return meas.T_R_E, meas.T_C_M
 
 
 def _scalar_first(T):

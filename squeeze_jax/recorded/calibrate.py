@@ -42,6 +42,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from squeeze_jax import handeye
+from squeeze_jax._checks import check_int, check_real
 
 __all__ = [
     "Calibration",
@@ -90,7 +91,7 @@ class Gate:
     The target corners reprojected through the calibrated chain (``T_C_R T_R_E T_E_M``
     for eye-to-hand) must land within ``reproj_frac`` of the image diagonal (rms), and
     the consensus step may drop at most ``max_dropped`` of the samples. On the shared
-    ChArUco recording the kept samples leave 5.0 mm, 0.78 deg and 4.7 px (0.24 % of the
+    ChArUco recording the kept samples leave 5.0 mm, 0.78 deg and 4.7 px (0.23 % of the
     diagonal), and 2 of 15 samples are dropped; each mistake of issue 29 leaves 107 mm or
     more and 22 deg or more.
     """
@@ -102,11 +103,10 @@ class Gate:
     max_dropped: float = 1 / 3
 
     def __post_init__(self):
-        for k in ("t_m", "t_rel", "r_rad", "reproj_frac"):
-            v = getattr(self, k)
-            if not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):
-                raise ValueError(f"gate.{k}: a number > 0, got {v!r}")
-        if not (isinstance(self.max_dropped, int | float) and 0 <= self.max_dropped < 1):
+        for k in ("t_m", "r_rad", "reproj_frac"):
+            check_real(f"gate.{k}", getattr(self, k), positive=True)
+        check_real("gate.t_rel", self.t_rel, nonnegative=True)  # 0: the absolute limit only
+        if not 0 <= check_real("gate.max_dropped", self.max_dropped) < 1:
             raise ValueError(f"gate.max_dropped: a share in [0, 1), got {self.max_dropped!r}")
 
 
@@ -155,9 +155,9 @@ def measure(manifest, *, progress: bool = False, check_intrinsics: bool = True) 
     """Read every sample of ``manifest`` (``recorded.Manifest``): the given target poses,
     or the target detected in each image (``targets.detect``).
 
-    Images are read first: a sample whose file cannot be read is not used (its reason
-    says why); so is one whose size differs from ``camera.resolution`` or, without it,
-    from the size most images have. The intrinsics must be plausible for that size
+    A sample whose image cannot be read is not used (its reason says why); so is one
+    whose image size differs from ``camera.resolution`` or, without it, from the size most
+    images have. The intrinsics must be plausible for that size
     (``schema.intrinsics_problem``), else ``ManifestError`` at ``camera`` with the likely
     cause (images resized after the intrinsics were measured, an order mix-up);
     ``check_intrinsics=False`` skips that check (a camera whose principal point is really
@@ -165,55 +165,45 @@ def measure(manifest, *, progress: bool = False, check_intrinsics: bool = True) 
     """
     from collections import Counter
 
+    from tqdm.auto import tqdm
+
     from squeeze_jax.recorded.manifest import ManifestError
     from squeeze_jax.recorded.targets import detect, read_image
     from squeeze_jax.schema import intrinsics_problem
 
-    failed, images = [], {}
-    for s in manifest.samples:
+    failed, seen = [], {}  # seen: name -> (image size, Detection)
+    for s in tqdm(manifest.samples, desc="detect", unit="image", disable=not progress or None):
         if s.T_C_M is None:
             img, why = read_image(s.image)
             if img is None:
                 failed.append({"sample": s.name, "reason": why})
             else:
-                images[s.name] = img
+                wh = (img.shape[1], img.shape[0])
+                seen[s.name] = wh, detect(img, manifest.target, manifest.K, manifest.dist)
     size = None
-    if images:
-        sizes = {n: (im.shape[1], im.shape[0]) for n, im in images.items()}
-        size = manifest.resolution or Counter(sizes.values()).most_common(1)[0][0]
+    if seen:
+        size = manifest.resolution or Counter(wh for wh, _ in seen.values()).most_common(1)[0][0]
         src = "camera.resolution" if manifest.resolution else "most images"
-        for n, wh in sizes.items():
+        for n, (wh, _) in list(seen.items()):
             if wh != size:
-                failed.append(
-                    {"sample": n, "reason": f"image is {wh[0]}x{wh[1]}; {src}: {size[0]}x{size[1]}"}
-                )
-                del images[n]
+                why = f"image is {wh[0]}x{wh[1]}; {src}: {size[0]}x{size[1]}"
+                failed.append({"sample": n, "reason": why})
+                del seen[n]
         K = manifest.K
         why = intrinsics_problem(K[0, 0], K[1, 1], K[0, 2], K[1, 2], *size)
         if why and check_intrinsics:
             raise ManifestError(f"{manifest.source}: camera: {why} (images: {size[0]}x{size[1]})")
     T_R_E, T_C_M, names, obs = [], [], [], []
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(manifest.samples), desc="detect", unit="image", disable=None)
     for s in manifest.samples:
-        if bar is not None:
-            bar.update()
         if s.T_C_M is not None:
             T_R_E.append(s.T_R_E), T_C_M.append(s.T_C_M), names.append(s.name), obs.append(None)
-            continue
-        if s.name not in images:
-            continue
-        d = detect(images[s.name], manifest.target, manifest.K, manifest.dist)
-        if d.ok:
-            T_R_E.append(s.T_R_E), T_C_M.append(d.T_C_M), names.append(s.name)
-            obs.append((d.object_points, d.image_points))
-        else:
-            failed.append({"sample": s.name, "reason": d.reason})
-    if bar is not None:
-        bar.close()
+        elif s.name in seen:
+            d = seen[s.name][1]
+            if d.ok:
+                T_R_E.append(s.T_R_E), T_C_M.append(d.T_C_M), names.append(s.name)
+                obs.append((d.object_points, d.image_points))
+            else:
+                failed.append({"sample": s.name, "reason": d.reason})
     order = {s.name: i for i, s in enumerate(manifest.samples)}
     failed.sort(key=lambda f: order[f["sample"]])
     return Measurements(
@@ -429,14 +419,6 @@ def _hints(T_R_E, T_C_M, setup, sources, limit_t, limit_r) -> list[dict]:
     return out
 
 
-def _check_number(name, v, *, lo=None, integer=False, lo_open=False):
-    ok_type = isinstance(v, int | np.integer) if integer else isinstance(v, int | float | np.number)
-    if isinstance(v, bool) or not ok_type or not np.isfinite(v):
-        raise ValueError(f"{name}: a finite {'integer' if integer else 'number'}, got {v!r}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ValueError(f"{name}: must be {'>' if lo_open else '>='} {lo}, got {v!r}")
-
-
 def calibrate_recording(
     T_R_E,
     T_C_M,
@@ -491,12 +473,12 @@ def calibrate_recording(
         raise ValueError(
             f"T_R_E and T_C_M: one target pose per robot pose, got {T_R_E.shape} and {T_C_M.shape}"
         )
-    _check_number("consensus_k", consensus_k, lo=0, lo_open=True)
-    _check_number("floor_t_m", floor_t_m, lo=0, lo_open=True)
-    _check_number("floor_r_rad", floor_r_rad, lo=0, lo_open=True)
-    _check_number("bootstrap", bootstrap, lo=20, integer=True)
-    _check_number("seed", seed, lo=0, integer=True)
-    _check_number("min_samples", min_samples, lo=3, integer=True)
+    for name, v in (("consensus_k", consensus_k), ("floor_t_m", floor_t_m),
+                    ("floor_r_rad", floor_r_rad)):  # fmt: skip
+        check_real(name, v, positive=True)
+    check_int("bootstrap", bootstrap, minimum=20)
+    check_int("seed", seed, minimum=0)
+    check_int("min_samples", min_samples, minimum=3)
     if gate is not None and not isinstance(gate, Gate):
         raise ValueError(f"gate: a Gate or None, got {gate!r}")
     sources = {"robot": "q", "target": "q", **(sources or {})}
@@ -676,7 +658,7 @@ def calibrate_recording(
             pred = np.linalg.inv(pred)
         e = reprojection(pred, [observations[i] for i in kept], K, dist)
         if np.isfinite(e).any():
-            diag = float(np.hypot(*image_size))
+            diag = p["image_diagonal_px"] = float(np.hypot(*image_size))
             p["reprojection_rms_px"] = _rms(e[np.isfinite(e)])
             p["limit_reprojection_px"] = gate.reproj_frac * diag
             if p["reprojection_rms_px"] > p["limit_reprojection_px"]:
