@@ -55,7 +55,7 @@ def _int_at_least(lo: int):
 
 
 def parser() -> argparse.ArgumentParser:
-    from squeeze_jax.handeye import HAND_EYE_METHODS
+    from squeeze_jax.calibration.handeye import HAND_EYE_METHODS
     from squeeze_jax.recorded.calibrate import Gate
 
     ap = argparse.ArgumentParser(
@@ -186,7 +186,7 @@ def main(argv=None) -> int:
         calibrate_manifest,
         measure,
     )
-    from squeeze_jax.training import atomic_write_text
+    from squeeze_jax.rl.training import atomic_write_text
 
     try:
         if args.manifest.suffix == ".samples":

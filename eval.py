@@ -18,7 +18,7 @@ training keys and the estimator-tuning key. Every method starts from the same po
 
 Writes to --out (default <model>/eval): report.md and report.json (Tables I-III, and Table
 IV for the marker family), add_threshold.png, error_distributions.png, trajectory.png.
-Reports are written atomically. A thin CLI over squeeze_jax.report.
+Reports are written atomically. A thin CLI over squeeze_jax.evaluation.report.
 
     python eval.py --model models/marker --render            # estimates from rendered images
     python eval.py --model models/marker --render --video 5  # + 5 episode videos
@@ -78,7 +78,7 @@ ABLATIONS = {
 
 
 def _parser():
-    from squeeze_jax.estimators import FAMILIES
+    from squeeze_jax.estimators.families import FAMILIES
     from squeeze_jax.perception import IMAGE_ESTIMATORS
 
     ap = argparse.ArgumentParser(
@@ -198,7 +198,7 @@ def main(argv=None) -> int:
     if args.multi_pose < 1 or args.viewpoints < 3 or args.table4_calibrations < 0:
         ap.error("--multi-pose >= 1, --viewpoints >= 3 and --table4-calibrations >= 0")
     params = _parse_params(ap, args.estimator_param)
-    from squeeze_jax import report as R
+    from squeeze_jax.evaluation import report as R
 
     if args.methods is None:
         args.methods = (
@@ -216,8 +216,8 @@ def main(argv=None) -> int:
     import jax
 
     import squeeze_jax as sj
-    from squeeze_jax import evaluation as E
-    from squeeze_jax.training import atomic_write_text
+    from squeeze_jax.evaluation import rollouts as E
+    from squeeze_jax.rl.training import atomic_write_text
 
     try:
         policy = sj.load_policy(args.model)
@@ -369,12 +369,13 @@ def _rendered(args, argv, policy, env, out) -> int:
     """--render: initial pose, agent and random actions with estimates from rendered images."""
     import jax
 
-    from squeeze_jax import evaluation as E
-    from squeeze_jax import report as R
     from squeeze_jax.distill.collect import CollectError, resolve
-    from squeeze_jax.estimators import family_of
-    from squeeze_jax.perception import aruco, image_estimators, render, rollout
-    from squeeze_jax.training import atomic_write_text
+    from squeeze_jax.estimators.families import family_of
+    from squeeze_jax.evaluation import rendered as rollout
+    from squeeze_jax.evaluation import report as R
+    from squeeze_jax.evaluation import rollouts as E
+    from squeeze_jax.perception import aruco, image_estimators, render
+    from squeeze_jax.rl.training import atomic_write_text
 
     family = family_of(env.config.estimator, env.config.estimator_params)
     default = DEFAULT_IMAGE_ESTIMATOR.get(family)
@@ -549,7 +550,7 @@ def _train_command(model: Path):
 
 
 def _summary_lines(rep):
-    from squeeze_jax.report import LABELS
+    from squeeze_jax.evaluation.report import LABELS
 
     lines = ["| method | hand-eye εt mean cm | median cm | εr mean ° | AUC | stopped | length |"]
     lines.append("|---|---|---|---|---|---|---|")
@@ -574,9 +575,9 @@ def _ablation(args, policy, out) -> int:
     import numpy as np
 
     import squeeze_jax as sj
-    from squeeze_jax import evaluation as E
-    from squeeze_jax import report as R
-    from squeeze_jax import training
+    from squeeze_jax.evaluation import report as R
+    from squeeze_jax.evaluation import rollouts as E
+    from squeeze_jax.rl import training
 
     base = policy.config
     results = []
@@ -624,8 +625,8 @@ def _plot_ablation(name, results, path):
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from squeeze_jax.report import _save
-    from squeeze_jax.training import ema_curve, read_log
+    from squeeze_jax.evaluation.report import save_figure
+    from squeeze_jax.rl.training import ema_curve, read_log
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for label, run_dir, *_ in results:
@@ -638,7 +639,7 @@ def _plot_ablation(name, results, path):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 

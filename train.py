@@ -17,7 +17,7 @@ estimator; ``--estimator rendered`` renders every estimate in the loop with the 
 estimator (slow: for short comparison runs).
 
 Writes models/<run>/: config.json, checkpoint.msgpack (after every chunk, atomically),
-log.jsonl, reward_curve.png and policy.msgpack. A thin CLI over squeeze_jax.training.
+log.jsonl, reward_curve.png and policy.msgpack. A thin CLI over squeeze_jax.rl.training.
 
 --resume continues with the run's config.json: a flag given on the command line whose value
 differs from config.json's is refused (flags not given are not compared; --out and
@@ -61,7 +61,7 @@ PRESETS = {
 
 
 def parser() -> argparse.ArgumentParser:
-    from squeeze_jax import estimators
+    from squeeze_jax.estimators import families as estimators
 
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -99,7 +99,7 @@ def parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="override a physics parameter of the estimator, e.g. sigma_px=2.0 "
-        "(repeatable; see squeeze_jax.estimators.*Params)",
+        "(repeatable; see squeeze_jax.estimators.families.*Params)",
     )
     g.add_argument(
         "--step-t",
@@ -218,7 +218,7 @@ def parser() -> argparse.ArgumentParser:
 def family_of_args(args) -> str:
     """The family whose recipe applies: the estimator's, the distilled one's, or the
     rendered image estimator's."""
-    from squeeze_jax import estimators
+    from squeeze_jax.estimators import families as estimators
 
     return estimators.family_of(args.estimator, estimator_params(args))
 
@@ -247,15 +247,15 @@ def estimator_params(args) -> tuple:
 
 
 def config_from_args(args):
-    from squeeze_jax import sac
-    from squeeze_jax.env import EnvConfig
-    from squeeze_jax.training import RunConfig
+    from squeeze_jax.rl import sac
+    from squeeze_jax.rl.env import EnvConfig
+    from squeeze_jax.rl.training import RunConfig
 
     cell_kw = {}
     step_t = args.step_t
     step_r = None if args.step_r_deg is None else float(np.deg2rad(args.step_r_deg))
     if args.cell is not None:
-        from squeeze_jax.cell import load_cell
+        from squeeze_jax.robot.cell import load_cell
 
         cell = load_cell(args.cell)
         # Recorded as given (a path relative to where train.py runs), or for a shipped
@@ -301,7 +301,7 @@ def config_from_args(args):
     return RunConfig(env, s, args.seed)
 
 
-# The config fields (dotted, as squeeze_jax.training.config_diff names them; a field covers
+# The config fields (dotted, as squeeze_jax.rl.training.config_diff names them; a field covers
 # its sub-fields) that each flag sets: --resume refuses a flag given on the command line
 # whose fields differ from the run's config.json. A flag in neither table is refused too.
 FLAG_FIELDS = {
@@ -350,7 +350,7 @@ def explicit_flags(argv) -> set[str]:
 def resume_conflicts(given: set[str], cfg, disk) -> list[str]:
     """``--flag (field: VALUE given, VALUE in config.json)`` for each flag in ``given`` that
     sets a field where ``cfg`` (from the command line) and ``disk`` (config.json) differ."""
-    from squeeze_jax.training import config_diff
+    from squeeze_jax.rl.training import config_diff
 
     diff = config_diff(disk, cfg)
     cell = diff.get("env.cell", (None, None))
@@ -402,7 +402,7 @@ def main(argv=None) -> int:
         apply_preset(args)
         cfg = config_from_args(args)
         if args.resume and (out / "config.json").exists():
-            from squeeze_jax.training import read_config
+            from squeeze_jax.rl.training import read_config
 
             given = explicit_flags(argv)
             bad = resume_conflicts(given, cfg, read_config(out / "config.json"))
@@ -414,12 +414,12 @@ def main(argv=None) -> int:
                 )
         if not args.resume:
             cfg.validate()
-            from squeeze_jax import estimators
+            from squeeze_jax.estimators import families as estimators
 
             estimators.make(args.estimator, args.estimator_seed, **dict(estimator_params(args)))
     except ValueError as e:
         ap.error(str(e))
-    from squeeze_jax.training import run
+    from squeeze_jax.rl.training import run
 
     try:
         # On --resume the run's config.json is the configuration (checked above).

@@ -31,8 +31,8 @@ import jax
 import numpy as np
 
 import squeeze_jax as sj
-from squeeze_jax import estimators
 from squeeze_jax.distill import collect, model, plan, validate
+from squeeze_jax.estimators import families as estimators
 
 
 def _data(folder: Path, sur) -> dict:

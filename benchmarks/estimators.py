@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import squeeze_jax as sj
-from squeeze_jax import estimators, solvers
+from squeeze_jax.estimators import families as estimators
+from squeeze_jax.geometry import solvers
 
 TUNING_SEED = 20_250_001
 FAMILIES = ("depth", "keypoint", "zero_shot", "marker")

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation as Rot
 
 import squeeze_jax as sj
-from squeeze_jax.handeye import HAND_EYE_METHODS, _hand_eye
+from squeeze_jax.calibration.handeye import HAND_EYE_METHODS, hand_eye_unchecked
 
 CV_AXXB = {
     "tsai": cv2.CALIB_HAND_EYE_TSAI,
@@ -120,7 +120,7 @@ def main(argv=None):
             with jax.enable_x64(True) if dt == "float64" else contextlib.nullcontext():
                 a = jnp.asarray(T_R_E, dt)
                 b = jnp.asarray(T_C_M, dt)
-                f = jax.jit(lambda x, y, m=m: _hand_eye(x, y, method=m))
+                f = jax.jit(lambda x, y, m=m: hand_eye_unchecked(x, y, method=m))
                 out = jax.block_until_ready(f(a, b))  # compile
                 t = _best(lambda f=f, a=a, b=b: jax.block_until_ready(f(a, b)), args.reps)
                 rates[dt] = args.problems / t

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation as Rot
 
-from squeeze_jax import handeye as he
+from squeeze_jax.calibration import handeye as he
 
 CLASSES = ("tiny", "scaled", "aniso", "near_pi", "exact_pi", "rx_pi")
 TOL = {"float32": 1e-3, "float64": 1e-6}
@@ -147,7 +147,7 @@ def main(argv=None):
             with jax.enable_x64(True) if dt == "float64" else contextlib.nullcontext():
                 for d in data.values():
                     A, B, Z0, X0 = (np.concatenate([d[c][i] for c in CLASSES]) for i in range(4))
-                    Z, X, v, _ = he._hand_eye_raw(jnp.asarray(A, dt), jnp.asarray(B, dt), method=m)
+                    Z, X, v, _ = he.hand_eye_raw(jnp.asarray(A, dt), jnp.asarray(B, dt), method=m)
                     e, v = errors(Z, X, Z0, X0), np.asarray(v)
                     lies += int(np.sum(v & (e > TOL[dt])))
                     emax = max(emax, float(np.max(e[v], initial=0.0)))
@@ -160,7 +160,7 @@ def main(argv=None):
                     mid = (e > 100 * eps) & (e < 1e-2) & (cls < 3)  # tiny, scaled, aniso
                     r = e[mid] / (eps * spread_model(A, B, L)[mid])
                     c_env = max(c_env, float(np.max(r, initial=0.0)))
-            c_used = he._COND[m][0 if dt == "float32" else 1]
+            c_used = he.COND_LIMITS[m][0 if dt == "float32" else 1]
             vs = " | ".join(f"{np.mean(np.concatenate(valid[c])):.2f}" for c in CLASSES)
             print(
                 f"| {m} | {dt} | {c_env:.2g} | {c_used:g} | {lies} | {emax:.1e} | {vs} |",

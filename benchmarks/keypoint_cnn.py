@@ -38,9 +38,9 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import squeeze_jax as sj  # noqa: E402
-from squeeze_jax.calibration import _calibrate  # noqa: E402
-from squeeze_jax.perception import aruco, image_estimators, keypoints  # noqa: E402
-from squeeze_jax.perception.render import Renderer  # noqa: E402
+from squeeze_jax.calibration.single import calibrate_unchecked
+from squeeze_jax.perception import aruco, image_estimators, keypoints
+from squeeze_jax.perception.render import Renderer
 
 ERRORS_KEY, NOISE_KEY, REPEAT_KEY = 6_000_011, 6_100_003, 6_200_003
 PAPER = {  # paper Sec. IV-C (docs: DESIGN §8): initial-pose numbers
@@ -98,7 +98,7 @@ def _render_and_estimate(scene, q, keys, kp, rgbd, progress=True, batch=16):
 
 
 def _hand_eye_errors(scene, T_C_E_hat, T_R_E):
-    T_C_R = np.asarray(jax.jit(jax.vmap(_calibrate))(T_C_E_hat, T_R_E), np.float64)
+    T_C_R = np.asarray(jax.jit(jax.vmap(calibrate_unchecked))(T_C_E_hat, T_R_E), np.float64)
     return aruco._pose_errors(T_C_R, np.asarray(scene.T_C_R, np.float64)[None])
 
 
@@ -116,10 +116,10 @@ def errors(args) -> dict:
     t0 = time.time()
     T_rgb, v_rgb, T_d, v_d, uv, conf, reasons = _render_and_estimate(scene, q, keys, kp, rgbd)
     seconds = time.time() - t0
-    from squeeze_jax import camera
+    from squeeze_jax.robot import camera
 
     uv_true = np.asarray(
-        jax.vmap(lambda T: camera._project(scene.K, T, scene.keypoints_E)[0])(T_true)
+        jax.vmap(lambda T: camera.project_unchecked(scene.K, T, scene.keypoints_E)[0])(T_true)
     )
     kp_err = np.linalg.norm(uv - uv_true, axis=-1)  # (n, 9)
     out = {"n": int(len(q)), "seconds": seconds, "variants": {}}
@@ -205,9 +205,9 @@ def errors(args) -> dict:
 
 
 def _plot_failures(out, pose6, path) -> None:
-    from squeeze_jax.report import _plt, _save
+    from squeeze_jax.evaluation.report import pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     o = out["variants"]["keypoint_cnn"]
     et, er, v = o["et_cm"], o["er_deg"], o["valid_mask"]
     gross = v & ((er > GROSS_R_DEG) | (et > GROSS_T_CM))
@@ -235,7 +235,7 @@ def _plot_failures(out, pose6, path) -> None:
         f"(εr > {GROSS_R_DEG:.0f}° or εt > {GROSS_T_CM:.0f} cm) and invalid estimates"
     )
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     print(f"wrote {path}")
 
 

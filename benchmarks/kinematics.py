@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 import squeeze_jax as sj
-from squeeze_jax.scene import import_mjx
+from squeeze_jax.robot.scene import import_mjx
 
 IK_ITERS = 30
 
@@ -124,7 +124,7 @@ def make_mjx_fns(scene):
     def ik1(q0, T):
         def res(q):
             Tq = fk1(q)
-            e, _, _ = sj.kinematics._pose_residual(Tq, T, 0.1)
+            e, _, _ = sj.kinematics.pose_residual(Tq, T, 0.1)
             return e
 
         def body(_, c):

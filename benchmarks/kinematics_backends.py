@@ -21,10 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import squeeze_jax as sj
-from squeeze_jax import kinematics
-from squeeze_jax.cell import load_cell, shipped_cells
-from squeeze_jax.env import EnvConfig, make_env
-from squeeze_jax.sampling import sample_pose6
+from squeeze_jax.rl.env import EnvConfig, make_env
+from squeeze_jax.robot import kinematics
+from squeeze_jax.robot.cell import load_cell, shipped_cells
+from squeeze_jax.robot.sampling import sample_pose6
 
 
 def _time(fn, reps: int = 20, budget_s: float = 5.0) -> float:
@@ -65,7 +65,7 @@ def bench_cell(name: str, path, batches, env_step: bool) -> list[tuple]:
                 elif what == "jacobian":
                     f, args = jax.jit(lambda q, s=s: sj.jacobian(s, q)), (q,)
                 elif what == "ik x15":
-                    f, args = jax.jit(lambda T, s=s: kinematics._ik(s, q0, T, 15).q), (T,)
+                    f, args = jax.jit(lambda T, s=s: kinematics.ik_unchecked(s, q0, T, 15).q), (T,)
                 else:
                     env = make_env(
                         EnvConfig(

@@ -30,19 +30,19 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import squeeze_jax as sj  # noqa: E402
-from squeeze_jax import render  # noqa: E402
+from squeeze_jax.perception import aruco, render
 
 
 def compare(args) -> None:
     scene = sj.load_scene()
     t0 = time.perf_counter()
-    from squeeze_jax import estimators
+    from squeeze_jax.estimators import families as estimators
 
     params = estimators.PAPER_LEVEL_MARKER if args.paper_level else {}
     if params:
         print(f"surrogate with PAPER_LEVEL_MARKER {params}")
     est = estimators.make("marker", **params)
-    c = render.compare_surrogate(scene, args.poses, estimator=est, draws=args.draws)
+    c = aruco.compare_surrogate(scene, args.poses, estimator=est, draws=args.draws)
     b = c["both"]
     print(
         f"{c['n']} initial poses (key PRNGKey(3000017)); valid: render "
@@ -71,7 +71,7 @@ def compare(args) -> None:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        render.plot_comparison(c, out / "marker_render_vs_surrogate.png")
+        aruco.plot_comparison(c, out / "marker_render_vs_surrogate.png")
         summary = {k: v for k, v in c.items() if not isinstance(v, np.ndarray)}
         summary["corner_bias_render_px"] = np.asarray(c["corner_bias_render_px"]).tolist()
         tmp = out / ".marker_render_vs_surrogate.json.tmp"
@@ -82,13 +82,13 @@ def compare(args) -> None:
 
 def repeatability(args) -> None:
     """How much of each pipeline's per-pose error repeats when only the noise changes."""
-    from squeeze_jax import estimators
+    from squeeze_jax.estimators import families as estimators
 
     scene = sj.load_scene()
     s = sj.sample_initial(scene, jax.random.PRNGKey(4_000_037), args.poses)
     ok = np.asarray(s.ok)
     q, T_true = np.asarray(s.q)[ok], np.asarray(scene.T_C_R @ s.T_R_E)[ok]
-    rm = render.RenderedMarker(scene, strict=True)
+    rm = aruco.RenderedMarker(scene, strict=True)
     sur = estimators.make("marker")
     f = jax.jit(lambda k, qq: sur(k, scene, qq))
     runs = {
@@ -101,16 +101,16 @@ def repeatability(args) -> None:
     print("|---|---|---|---|")
     means = {}
     for name, Ts in runs.items():
-        errs = [render._pose_errors(T, T_true) for T in Ts]
+        errs = [aruco.pose_errors(T, T_true) for T in Ts]
         for i, k in enumerate(("εt", "εr")):
             x = np.stack([e[i] for e in errs])
             sys_var, noise_var = x.mean(0).var(), x.var(0, ddof=1).mean()
             means[name, k] = x.mean(0)
             share = sys_var / (sys_var + noise_var)
-            rho = render.spearman(x[0], x[1])
+            rho = aruco.spearman(x[0], x[1])
             print(f"| {name} | {k} | {share:.2f} | {rho:.3f} |")
     for k in ("εt", "εr"):
-        rho = render.spearman(means["rendered", k], means["surrogate", k])
+        rho = aruco.spearman(means["rendered", k], means["surrogate", k])
         print(f"{k}: Spearman ρ of the per-pose means, rendered vs surrogate: {rho:.3f}")
 
 
@@ -131,7 +131,7 @@ def speed(args) -> None:
     keys = jax.random.split(jax.random.PRNGKey(1), n)
     for i in range(n):
         f = r.render(qs[i % len(qs)], keys[i], depth=False)
-        render.marker_from_image(f.rgb, scene.K)
+        aruco.marker_from_image(f.rgb, scene.K)
     pipeline = time.perf_counter() - t
     r.close()
     m = scene.mj_model

@@ -25,8 +25,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import squeeze_jax as sj
-from squeeze_jax import estimators, sac
-from squeeze_jax.env import EnvConfig, make_env
+from squeeze_jax.estimators import families as estimators
+from squeeze_jax.rl import sac
+from squeeze_jax.rl.env import EnvConfig, make_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from kinematics import IK_ITERS, mujoco_ik_loop  # noqa: E402
@@ -45,14 +46,14 @@ class ReferenceKeypointEnv:
         self.pts = np.asarray(scene.points_E, np.float64)
         self.T_C_R = np.asarray(scene.T_C_R, np.float64)
         self.lo, self.hi = np.asarray(scene.q_low, float), np.asarray(scene.q_high, float)
-        field = estimators._fourier_field(jax.random.PRNGKey(est.seed), 4, 18, self.p.n_features)
+        field = estimators.fourier_field(jax.random.PRNGKey(est.seed), 4, 18, self.p.n_features)
         self.field = [np.asarray(x, np.float64) for x in field]
         self.caps = [
             np.asarray(x, np.float64)
             for x in (scene.capsule_a, scene.capsule_b, scene.capsule_radius)
         ]
         self.cap_geoms = [self.m.geom(n).id for n in scene.capsule_names]
-        self.skip = estimators._gripper_capsules(scene)
+        self.skip = estimators.gripper_capsules(scene)
         self.rng = np.random.default_rng(0)
         self.ik_iters = ik_iters
         idx = np.arange(8)

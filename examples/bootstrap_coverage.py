@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from test_recorded import _simulated  # noqa: E402
 
-from squeeze_jax.recorded.calibrate import calibrate_recording  # noqa: E402
+from squeeze_jax.recorded.calibrate import calibrate_recording
 
 
 def main(n: int = 200) -> None:

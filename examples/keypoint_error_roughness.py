@@ -41,11 +41,11 @@ def _corr(a, b) -> float:
 
 def keypoint_errors(sample_set, estimator, renderer, scene, batch: int = 16):
     """(uv error (M, 9, 2) px, NaN where the estimate is invalid; true uv (M, 9, 2))."""
-    from squeeze_jax.camera import project
-    from squeeze_jax.distill.collect import _true_T_C_E
+    from squeeze_jax.distill.collect import true_T_C_E
+    from squeeze_jax.robot.camera import project
 
     q, seeds = sample_set.q, sample_set.seeds
-    uv_true = np.asarray(project(scene.K, _true_T_C_E(q), scene.keypoints_E)[0], np.float64)
+    uv_true = np.asarray(project(scene.K, true_T_C_E(q), scene.keypoints_E)[0], np.float64)
     err = np.full(uv_true.shape, np.nan)
     for i0 in range(0, len(q), batch):
         idx = range(i0, min(len(q), i0 + batch))
@@ -79,10 +79,10 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
 
     from squeeze_jax.distill import plan
-    from squeeze_jax.estimators import FAMILIES
+    from squeeze_jax.estimators.families import FAMILIES
     from squeeze_jax.perception.image_estimators import image_estimator
     from squeeze_jax.perception.render import Renderer
-    from squeeze_jax.scene import load_scene
+    from squeeze_jax.robot.scene import load_scene
 
     scene = load_scene()
     est = image_estimator(args.estimator)

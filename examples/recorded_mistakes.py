@@ -30,8 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import test_recorded as tr  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from squeeze_jax.recorded import ManifestError, from_folder  # noqa: E402
-from squeeze_jax.recorded.calibrate import (  # noqa: E402
+from squeeze_jax.recorded import ManifestError, from_folder
+from squeeze_jax.recorded.calibrate import (
     ImplausibleCalibration,
     calibrate_manifest,
     calibrate_recording,

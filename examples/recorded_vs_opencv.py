@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import test_recorded as tr  # noqa: E402
 
 import squeeze_jax as sj  # noqa: E402
-from squeeze_jax.recorded import detect, from_folder  # noqa: E402
+from squeeze_jax.recorded import detect, from_folder
 
 
 def main() -> None:

@@ -32,21 +32,21 @@ import numpy as np
 
 def make_planner(env, sur, fail_cost: float = 0.05):
     """``act(obs, key, state, env_key)``: greedy descent on the surrogate's predicted εt."""
-    from squeeze_jax import evaluation as E
-    from squeeze_jax import se3
-    from squeeze_jax.calibration import _calibrate
-    from squeeze_jax.estimators import _se3_perturb
-    from squeeze_jax.metrics import _pose_error
+    from squeeze_jax.calibration.single import calibrate_unchecked
+    from squeeze_jax.core import se3
+    from squeeze_jax.estimators.families import se3_perturb
+    from squeeze_jax.evaluation import rollouts as E
+    from squeeze_jax.geometry.metrics import pose_error_unchecked
 
     def predicted(T_C_R_hat, T_R_E, q):
         T_C_E = T_C_R_hat @ T_R_E
         out = sur.predict(T_C_E, q)
-        T_hat = _se3_perturb(T_C_E, out["mu"][:3], out["mu"][3:])
-        et = _pose_error(T_C_R_hat, _calibrate(T_hat, T_R_E))[0]
+        T_hat = se3_perturb(T_C_E, out["mu"][:3], out["mu"][3:])
+        et = pose_error_unchecked(T_C_R_hat, calibrate_unchecked(T_hat, T_R_E))[0]
         return et + (out["p_fail"] + out["p_invalid"]) * fail_cost
 
     def act(obs, key, state, env_key):
-        T_C_R_hat = state.T_C_E_hat @ se3._inverse(state.T_R_E)
+        T_C_R_hat = state.T_C_E_hat @ se3.inverse_unchecked(state.T_R_E)
         here = predicted(T_C_R_hat, state.T_R_E, state.q)
         return E.greedy_neighbour(env, state, lambda m: predicted(T_C_R_hat, m.T_R_E, m.q), here)
 
@@ -64,9 +64,9 @@ def main(argv=None) -> int:
     import jax
 
     import squeeze_jax as sj
-    from squeeze_jax import evaluation as E
-    from squeeze_jax import report as R
     from squeeze_jax.distill import model as M
+    from squeeze_jax.evaluation import report as R
+    from squeeze_jax.evaluation import rollouts as E
 
     policy = sj.load_policy(args.model)
     cfg = policy.config.env
@@ -84,7 +84,8 @@ def main(argv=None) -> int:
     key = jax.random.PRNGKey(E.VALIDATION_SEED_OFFSET)
     t0 = time.time()
     if args.render:
-        from squeeze_jax.perception import aruco, image_estimators, rollout
+        from squeeze_jax.evaluation import rendered as rollout
+        from squeeze_jax.perception import aruco, image_estimators
 
         spec = sur.config.get("spec")
         if spec == "marker":

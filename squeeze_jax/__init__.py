@@ -10,39 +10,28 @@ pure and works under ``jax.jit`` and ``jax.vmap``::
     T_C_R = sj.calibrate(scene.T_C_R @ T_R_E, T_R_E)
 """
 
-from squeeze_jax import (
-    camera,
-    cell,
-    deployment,
-    distill,
-    estimators,
-    evaluation,
-    handeye,
-    kinematics,
-    perception,
-    render,
-    sac,
-    sampling,
-    se3,
-    sharding,
-    solvers,
-    stats,
-    training,
-    validity,
-)
-from squeeze_jax.calibration import calibrate
-from squeeze_jax.cell import Cell, CellError, load_cell
-from squeeze_jax.deployment import deploy
-from squeeze_jax.env import Env, EnvConfig, EnvState, make_env
-from squeeze_jax.handeye import OPENCV_TSAI_PAIR_ANGLES, calibrate_multi, hand_eye
-from squeeze_jax.kinematics import IKResult, fk, fk_marker, fk_mjx, ik, jacobian
-from squeeze_jax.metrics import add, pose_error
-from squeeze_jax.reward import log_ratio_reward, reward
-from squeeze_jax.sampling import PAPER_RANGES, PoseRanges, sample_initial, sample_pose6
-from squeeze_jax.scene import JOINT_NAMES, Q_HOME, Scene, load_scene
-from squeeze_jax.stats import add_auc, summary
-from squeeze_jax.training import Policy, load_policy
-from squeeze_jax.validity import Validity
+from squeeze_jax import distill, perception
+from squeeze_jax.calibration import handeye
+from squeeze_jax.calibration.handeye import OPENCV_TSAI_PAIR_ANGLES, calibrate_multi, hand_eye
+from squeeze_jax.calibration.single import calibrate
+from squeeze_jax.core import se3, sharding, stats
+from squeeze_jax.core.stats import add_auc, summary
+from squeeze_jax.deployment import loop as deployment
+from squeeze_jax.deployment.loop import deploy
+from squeeze_jax.estimators import families as estimators
+from squeeze_jax.evaluation import rollouts as evaluation
+from squeeze_jax.geometry import solvers
+from squeeze_jax.geometry.metrics import add, pose_error
+from squeeze_jax.rl import sac, training
+from squeeze_jax.rl.env import Env, EnvConfig, EnvState, make_env
+from squeeze_jax.rl.reward import log_ratio_reward, reward
+from squeeze_jax.rl.training import Policy, load_policy
+from squeeze_jax.robot import camera, cell, kinematics, sampling, validity
+from squeeze_jax.robot.cell import Cell, CellError, load_cell
+from squeeze_jax.robot.kinematics import IKResult, fk, fk_marker, fk_mjx, ik, jacobian
+from squeeze_jax.robot.sampling import PAPER_RANGES, PoseRanges, sample_initial, sample_pose6
+from squeeze_jax.robot.scene import JOINT_NAMES, Q_HOME, Scene, load_scene
+from squeeze_jax.robot.validity import Validity
 
 __version__ = "0.1.0"
 
@@ -55,7 +44,6 @@ __all__ = [
     "evaluation",
     "handeye",
     "perception",
-    "render",
     "sac",
     "sharding",
     "solvers",

@@ -1,4 +1,4 @@
-"""Cells from YAML (squeeze_jax.cell), any serial hinge chain, and the MJX backend.
+"""Cells from YAML (squeeze_jax.robot.cell), any serial hinge chain, and the MJX backend.
 
 Oracles: MuJoCo C (``mj_kinematics``, ``mj_jacSite``, ``mj_forward`` contacts,
 ``mj_geomDistance``), the UR5e's published DH parameters, OpenCV's ArUco detector on
@@ -18,9 +18,9 @@ import pytest
 import yaml
 
 import squeeze_jax as sj
-from squeeze_jax import kinematics, validity
-from squeeze_jax.cell import CellError, cell_from_dict, load_cell, shipped_cells
-from squeeze_jax.sampling import PAPER_RANGES, sample_pose6
+from squeeze_jax.robot import kinematics, validity
+from squeeze_jax.robot.cell import CellError, cell_from_dict, load_cell, shipped_cells
+from squeeze_jax.robot.sampling import PAPER_RANGES, sample_pose6
 
 ROOT = Path(__file__).resolve().parent.parent
 CELLS = shipped_cells()
@@ -487,7 +487,7 @@ def test_mjx_env_equals_the_chain_on_random_states_and_actions():
     100-160 s of CI's 2 cores. In CI, FK and Jacobians on both backends are checked to 1e-5
     (``test_cell_fk_equals_mujoco_c_and_mjx``, tests/test_kinematics.py), and the env uses
     the backend only through them."""
-    from squeeze_jax.env import EnvConfig, make_env
+    from squeeze_jax.rl.env import EnvConfig, make_env
 
     n = 1000
     e_chain = make_env(EnvConfig())
@@ -509,7 +509,7 @@ def test_mjx_env_equals_the_chain_on_random_states_and_actions():
 
 
 def test_env_with_a_cell_runs_in_that_cell(cells):
-    from squeeze_jax.env import EnvConfig, make_env
+    from squeeze_jax.rl.env import EnvConfig, make_env
 
     c = cells["ur5e"]
     env = make_env(EnvConfig(estimator="marker", cell=str(CELLS["ur5e"]), ranges=c.ranges))

@@ -32,7 +32,7 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 import squeeze_jax as sj
-from squeeze_jax.cell import CellError, cell_from_dict, check_cell, load_cell, shipped_cells
+from squeeze_jax.robot.cell import CellError, cell_from_dict, check_cell, load_cell, shipped_cells
 
 ROOT = Path(__file__).resolve().parent.parent
 CELLS = shipped_cells()
@@ -143,7 +143,7 @@ def test_intrinsics_in_another_order_or_resolution_are_refused(name, camera, fie
 
 
 def test_the_shipped_and_the_papers_intrinsics_are_plausible():
-    from squeeze_jax.schema import intrinsics_problem
+    from squeeze_jax.core.schema import intrinsics_problem
 
     assert intrinsics_problem(614.0, 614.0, 320.4, 244.8, 640, 480) is None  # paper's D435
     for name in CELLS:
@@ -481,7 +481,7 @@ def test_fuzz_cell_mutations_are_refused_naming_the_field_or_change_nothing(muta
         return
     why = f"{kind} {field} of {name}: accepted"
     if expect == "intrinsics order":
-        from squeeze_jax.schema import intrinsics_problem
+        from squeeze_jax.core.schema import intrinsics_problem
 
         fx, fy, cx, cy = spec["camera"]["intrinsics"]
         W, H = spec["camera"]["resolution"]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import squeeze_jax as sj
-from squeeze_jax import deployment as D
+from squeeze_jax.deployment import loop as D
 
 MODEL = "models/marker"
 # Keys are matched without the wall-clock time and the fault messages' wording.

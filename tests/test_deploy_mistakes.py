@@ -25,7 +25,7 @@ import pytest
 from test_deploy import start_poses
 
 import squeeze_jax as sj
-from squeeze_jax import deployment as D
+from squeeze_jax.deployment import loop as D
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "marker"
 

@@ -23,12 +23,12 @@ from scipy import stats
 from scipy.spatial.transform import Rotation as Rot
 
 import squeeze_jax as sj
-from squeeze_jax import estimators
 from squeeze_jax.distill import collect as C
 from squeeze_jax.distill import model as M
 from squeeze_jax.distill import pipeline as P
 from squeeze_jax.distill import validate as V
-from squeeze_jax.estimators import _se3_perturb
+from squeeze_jax.estimators import families as estimators
+from squeeze_jax.estimators.families import se3_perturb
 
 SIGMA_T, SIGMA_R = 0.0005, 0.002  # the stub's noise (m, rad)
 
@@ -57,9 +57,7 @@ def field(q):
     """The stub's systematic error (..., 6) = (δr rad, δt m) as a function of q."""
     q = np.asarray(q, np.float64)
     dr = 0.01 * np.stack([np.sin(3 * q[..., 3]), 0 * q[..., 0], np.cos(2 * q[..., 4])], -1)
-    dt = 0.003 * np.stack(
-        [np.sin(4 * q[..., 0]), np.cos(3 * q[..., 1]), np.sin(2 * q[..., 2])], -1
-    )
+    dt = 0.003 * np.stack([np.sin(4 * q[..., 0]), np.cos(3 * q[..., 1]), np.sin(2 * q[..., 2])], -1)
     return np.concatenate([dr, dt], -1)
 
 
@@ -76,7 +74,7 @@ def stub(frame, scene):
 
 
 def perturb(T, xi):
-    """The model's perturbation in numpy (``estimators._se3_perturb``, checked equal in
+    """The model's perturbation in numpy (``estimators.se3_perturb``, checked equal in
     test_errors_from_samples_inverts_the_perturbation): R_hat = exp(δr) R, t_hat = t + δt.
     The stub runs once per sample, so it must not pay eager JAX dispatch."""
     T_hat = np.array(T, np.float64)
@@ -147,7 +145,7 @@ def test_errors_from_samples_inverts_the_perturbation():
     q = rng.uniform(np.asarray(scene.q_low) / 2, np.asarray(scene.q_high) / 2, (20, 6))
     T = np.asarray(jax.vmap(lambda qq: scene.T_C_R @ sj.fk(scene, qq))(jnp.asarray(q)))
     xi = np.c_[0.05 * rng.normal(size=(20, 3)), 0.01 * rng.normal(size=(20, 3))]
-    T_hat = np.asarray(jax.vmap(lambda t, x: _se3_perturb(t, x[:3], x[3:]))(T, xi))
+    T_hat = np.asarray(jax.vmap(lambda t, x: se3_perturb(t, x[:3], x[3:]))(T, xi))
     np.testing.assert_allclose(M.errors_from_samples(T, T_hat), xi, atol=2e-5)
     np.testing.assert_allclose(M.errors_from_samples(T[3], T_hat[3]), xi[3], atol=2e-5)
     T_np = np.stack([perturb(t, x) for t, x in zip(T, xi)])  # the stub's numpy version
@@ -160,8 +158,14 @@ def test_errors_from_samples_inverts_the_perturbation():
 @pytest.mark.slow
 def test_distilled_surrogate_recovers_the_known_field(distilled):
     folder, data = distilled
-    for f in ("surrogate.msgpack", "config.json", "fit_log.jsonl", "validation.json",
-              "validation.md", "fit.png"):
+    for f in (
+        "surrogate.msgpack",
+        "config.json",
+        "fit_log.jsonl",
+        "validation.json",
+        "validation.md",
+        "fit.png",
+    ):
         assert (folder / f).is_file(), f
     sur = M.load(folder)
     h = data["heldout"]
@@ -187,7 +191,11 @@ def test_distilled_surrogate_recovers_the_known_field(distilled):
     val = json.loads((folder / "validation.json").read_text())
     assert val["per_pose"]["ee_et"]["rho"] > 0.6
     assert set(val["targets"]) == {
-        "per_pose_rho_ee_et", "per_pose_rho_ee_er", "per_move_rho", "quantiles_and_ratio", "ks"
+        "per_pose_rho_ee_et",
+        "per_pose_rho_ee_er",
+        "per_move_rho",
+        "quantiles_and_ratio",
+        "ks",
     }
     cfg = json.loads((folder / "config.json").read_text())
     assert cfg["family"] == "marker" and cfg["fit"]["samples"] == 2200
@@ -303,8 +311,8 @@ def test_along_an_agents_own_trajectories(distilled, stub_agent, tmp_path, monke
     """DAgger-style samples: the states the agent visits on its surrogate and the 12 moves
     from each; rendered, and handed to the fit together with the base samples (the fit
     and validation themselves are tested above, so here they are recorded, not run)."""
-    from squeeze_jax import evaluation as E
     from squeeze_jax.distill import along as A
+    from squeeze_jax.evaluation import rollouts as E
 
     folder, data = distilled
     agent, _ = stub_agent
@@ -353,13 +361,13 @@ def test_along_an_agents_own_trajectories(distilled, stub_agent, tmp_path, monke
     got = d["stub"]["along"]
     np.testing.assert_array_equal(got["q"], s.q)
     assert got["valid"].mean() > 0.5
-    (train, settings), = fits
+    ((train, settings),) = fits
     assert validated == ["fitted"]
     assert settings["along"]["samples"] == len(s.q) and settings["along"]["policy"] == str(agent)
     base = d["stub"]["train"]
     assert len(train["valid"]) == len(base["valid"]) + len(s.q) == 2200 + len(s.q)
     np.testing.assert_array_equal(train["q"], np.concatenate([base["q"], s.q]))
-    np.testing.assert_array_equal(train["pose_index"][len(base["q"]):], s.pose_index)
+    np.testing.assert_array_equal(train["pose_index"][len(base["q"]) :], s.pose_index)
     tr, va = M.split_poses(train["pose_index"], 0.1)  # what the fit holds out: base poses only
     assert np.isin(np.flatnonzero(train["pose_index"] < 0), tr).all() and len(va) > 0
 

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 import squeeze_jax as sj
-from squeeze_jax.env import STOP, EnvConfig, continuous_rpy, make_env
+from squeeze_jax.rl.env import STOP, EnvConfig, continuous_rpy, make_env
 
 
 def _oracle_estimator(key, scene, q):
     """A perfect estimator (for tests): the truth."""
     del key
-    return scene.T_C_R @ sj.kinematics._fk(scene, q), jnp.array(True)
+    return scene.T_C_R @ sj.kinematics.fk_unchecked(scene, q), jnp.array(True)
 
 
 def _offset_estimator(key, scene, q):
@@ -201,7 +201,7 @@ def test_workspace_reward_points_score_the_calibration_over_the_workspace(scene)
     s, _ = env.reset(jax.random.PRNGKey(2))
     T_C_R = np.asarray(scene.T_C_R, np.float64)
     T_hat = np.asarray(s.T_C_E_hat, np.float64) @ np.linalg.inv(np.asarray(s.T_R_E, np.float64))
-    X = np.c_[sj.env.WORKSPACE_POINTS_R, np.ones(27)]
+    X = np.c_[sj.rl.env.WORKSPACE_POINTS_R, np.ones(27)]
     ref = np.mean(np.linalg.norm((X @ T_C_R.T - X @ T_hat.T)[:, :3], axis=-1))
     np.testing.assert_allclose(float(s.add_0), ref, rtol=1e-4)
     # The same rotation error scored on the gripper is much smaller (no lever arm).

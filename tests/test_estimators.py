@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import squeeze_jax as sj
-from squeeze_jax import estimators
+from squeeze_jax.estimators import families as estimators
 
 FAMILIES = ("keypoint", "depth", "zero_shot", "marker")
 

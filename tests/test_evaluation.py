@@ -15,9 +15,9 @@ import pytest
 from scipy.spatial.transform import Rotation as Rot
 
 import squeeze_jax as sj
-from squeeze_jax import evaluation as E
-from squeeze_jax import report as R
-from squeeze_jax.env import STOP
+from squeeze_jax.evaluation import report as R
+from squeeze_jax.evaluation import rollouts as E
+from squeeze_jax.rl.env import STOP
 
 ROOT = Path(__file__).resolve().parents[1]
 FAMILIES = ("depth", "keypoint", "zero_shot", "marker")

@@ -1,7 +1,7 @@
 """The validity promise for the pure core (se3, metrics, calibration, stats, reward,
 solvers), property-tested with Hypothesis.
 
-The promise (README, ``squeeze_jax._checks``): eagerly, bad input raises a ``ValueError``
+The promise (README, ``squeeze_jax.core.checks``): eagerly, bad input raises a ``ValueError``
 that names the argument; inside ``jit`` a function with a flag returns ``valid = False``
 with a finite placeholder (``+inf`` for an error metric), or a correct answer. Inputs are
 drawn from classes: rigid transforms, scaled rotations (2R, 1.0005R), reflections, bad
@@ -22,7 +22,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import squeeze_jax as sj
-from squeeze_jax import se3, solvers
+from squeeze_jax.core import se3
+from squeeze_jax.geometry import solvers
 
 pytestmark = pytest.mark.fuzz
 
@@ -346,7 +347,7 @@ def test_reward_accepts_inf_add_and_refuses_nan():
 
 # --------------------------------------------------------------------------- solvers
 
-_REGISTER = jax.jit(solvers._register)
+_REGISTER = jax.jit(solvers.register_unchecked)
 
 
 @given(seed=st.integers(0, 2**31 - 1), bad=st.sampled_from(("none", "nan_P", "inf_Q", "w_nan")))

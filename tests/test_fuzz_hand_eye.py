@@ -26,7 +26,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as Rot
 
-from squeeze_jax import handeye as he
+from squeeze_jax.calibration import handeye as he
 
 pytestmark = pytest.mark.fuzz
 
@@ -57,7 +57,7 @@ def run(method, dtype, T_R_E, T_C_M, pair_angles=None):
     shared with the eager calls below); ``test_public_jit_matches_core`` checks that
     ``jax.jit(hand_eye)`` gives the same."""
     with _x64(dtype):
-        out = he._hand_eye(
+        out = he.hand_eye_unchecked(
             jnp.asarray(T_R_E, dtype),
             jnp.asarray(T_C_M, dtype),
             method=method,
@@ -296,7 +296,7 @@ def test_public_jit_matches_core(dtype):
     with _x64(dtype):
         for B in (T_C_M, bad):
             a, b = jnp.asarray(T_R_E, dtype), jnp.asarray(B, dtype)
-            for x, y in zip(f(a, b), he._hand_eye(a, b, method="tsai")):
+            for x, y in zip(f(a, b), he.hand_eye_unchecked(a, b, method="tsai")):
                 np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         assert not bool(f(a, b)[2])
 
@@ -447,7 +447,7 @@ def test_paper_viewpoints_stay_valid_in_float32_with_margin():
     for B in (T_C_M, noisy):
         b = jnp.asarray(B, jnp.float32)
         for m in METHODS:
-            Z, _, v, err = (np.asarray(x) for x in he._hand_eye_raw(a, b, method=m))
+            Z, _, v, err = (np.asarray(x) for x in he.hand_eye_raw(a, b, method=m))
             assert v.all(), (m, int((~v).sum()))
             assert err.max() < 0.5 * np.finfo(np.float32).eps ** 0.5, (m, err.max())
             if B is T_C_M:

@@ -22,9 +22,9 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 import squeeze_jax as sj
-from squeeze_jax import estimators
-from squeeze_jax._checks import rotation_atol
-from squeeze_jax.env import NUM_ACTIONS, STOP, EnvConfig, make_env
+from squeeze_jax.core.checks import rotation_atol
+from squeeze_jax.estimators import families as estimators
+from squeeze_jax.rl.env import NUM_ACTIONS, STOP, EnvConfig, make_env
 
 pytestmark = pytest.mark.fuzz
 
@@ -123,7 +123,7 @@ def targets(draw, scene):
     """(kind, T (4, 4) float32): reachable rigid targets and every class of bad target."""
     q = draw(joints(scene)).astype(np.float64)
     q = np.clip(np.nan_to_num(q), *_limits(scene))
-    T = np.asarray(sj.kinematics._fk(scene, jnp.asarray(q, jnp.float32)), np.float64)
+    T = np.asarray(sj.kinematics.fk_unchecked(scene, jnp.asarray(q, jnp.float32)), np.float64)
     kind = draw(st.sampled_from(["rigid", "rigid", "scaled", "reflection", "row", "nonfinite"]))
     if kind == "scaled":
         T[:3, :3] *= draw(st.sampled_from([2.0, 1.0005, 0.999, 0.5, 1.01]))

@@ -1,4 +1,4 @@
-"""Gymnasium adapters (squeeze_jax.gym) against gymnasium's own env checker."""
+"""Gymnasium adapters (squeeze_jax.rl.gym) against gymnasium's own env checker."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import squeeze_jax as sj
-from squeeze_jax.env import STOP
-from squeeze_jax.gym import SqueezeEnv, SqueezeVectorEnv
+from squeeze_jax.rl.env import STOP
+from squeeze_jax.rl.gym import SqueezeEnv, SqueezeVectorEnv
 
 CFG = sj.EnvConfig(estimator="marker")
 

@@ -1,4 +1,4 @@
-"""Tests for squeeze_jax.handeye (multi-pose calibration, AX=XB / AY=ZB hand-eye solvers).
+"""Tests for squeeze_jax.calibration.handeye (multi-pose calibration, AX=XB / AY=ZB solvers).
 
 All problems of a method run as one batch through one jitted program (wrapped in
 ``chex.assert_max_traces(n=1)``), so each method compiles once per file: the batch holds
@@ -24,8 +24,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from squeeze_jax import handeye as he
-from squeeze_jax import se3
+from squeeze_jax.calibration import handeye as he
+from squeeze_jax.core import se3
 
 METHODS = he.HAND_EYE_METHODS
 CV_HE = {
@@ -379,7 +379,9 @@ def test_two_poses():
     with pytest.raises(ValueError, match="T_R_E"):
         he.hand_eye(T_R_E[:2], T_C_M[:2])
     with jax.enable_x64(True):
-        Z, X, v = he._hand_eye(jnp.asarray(T_R_E[:2]), jnp.asarray(T_C_M[:2]), method="tsai")
+        Z, X, v = he.hand_eye_unchecked(
+            jnp.asarray(T_R_E[:2]), jnp.asarray(T_C_M[:2]), method="tsai"
+        )
     assert not bool(v) and np.all(np.isfinite(Z)) and np.all(np.isfinite(X))
 
 
@@ -408,7 +410,7 @@ def test_nan_inside_jit_is_flagged(data):
     T_R_E, T_C_M = data["T_R_E"][:2].copy(), data["T_C_M"][:2].copy()
     T_C_M[0, 3, 1, 1] = np.nan
     with jax.enable_x64(True):
-        Z, X, v = (np.asarray(x) for x in he._hand_eye(T_R_E, T_C_M, method="park"))
+        Z, X, v = (np.asarray(x) for x in he.hand_eye_unchecked(T_R_E, T_C_M, method="park"))
     assert v.tolist() == [False, True]
     assert np.all(np.isfinite(Z)) and np.all(np.isfinite(X))
 

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 import squeeze_jax as sj
-from squeeze_jax import camera
 from squeeze_jax.perception import (
     aruco,
     image_estimators,
@@ -24,6 +23,7 @@ from squeeze_jax.perception import (
     network,
     render,
 )
+from squeeze_jax.robot import camera
 
 
 def _gl_or_skip():
@@ -174,7 +174,9 @@ def test_shipped_network_recovers_a_nominal_pose(scene, est, nominal):
     assert d.valid, d.reason
     et, er = _pose_err(d.T_C_E, T_true)
     assert et < 0.03 and er < 10.0, (et, er)
-    uv_true = np.asarray(camera._project(scene.K, jnp.asarray(T_true), scene.keypoints_E)[0])
+    uv_true = np.asarray(
+        camera.project_unchecked(scene.K, jnp.asarray(T_true), scene.keypoints_E)[0]
+    )
     assert np.median(np.linalg.norm(d.uv - uv_true, axis=-1)) < 6.0
     T, valid = est(frame, scene)
     np.testing.assert_array_equal(T, d.T_C_E)
@@ -219,7 +221,7 @@ def test_bad_frames_are_invalid_or_refused(scene, est, nominal, jitted):
     rng = np.random.default_rng(7)
     qs = rng.uniform(np.asarray(scene.q_low), np.asarray(scene.q_high), (400, 6))
     T_C_E = np.asarray(scene.T_C_R) @ np.asarray(jitted["fk"](qs))
-    uv, z = jax.vmap(lambda T: camera._project(scene.K, T, scene.keypoints_E))(T_C_E)
+    uv, z = jax.vmap(lambda T: camera.project_unchecked(scene.K, T, scene.keypoints_E))(T_C_E)
     inside = np.asarray(camera.in_image(uv, z, scene.image_size)).any(-1)
     q_out = qs[np.flatnonzero(~inside)[0]]
     with render.Renderer(scene, marker=False) as r:

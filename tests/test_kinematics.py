@@ -112,12 +112,12 @@ def test_jacobian_matches_autodiff(scene, random_q):
     chex.assert_shape(J, (4, 6, 6))
 
     def pos(qq):
-        return sj.kinematics._fk(scene, qq)[:3, 3]
+        return sj.kinematics.fk_unchecked(scene, qq)[:3, 3]
 
     Jv = jax.vmap(jax.jacfwd(pos))(q)
     np.testing.assert_allclose(J[:, :3], Jv, atol=1e-5)
     # Angular part: dR/dq_k R^T = [w_k]x.
-    dR = jax.vmap(jax.jacfwd(lambda qq: sj.kinematics._fk(scene, qq)[:3, :3]))(q)
+    dR = jax.vmap(jax.jacfwd(lambda qq: sj.kinematics.fk_unchecked(scene, qq)[:3, :3]))(q)
     R = sj.fk(scene, q)[:, :3, :3]
     W = jnp.einsum("bijk,blj->bkil", dR, R)  # (b, joint, 3, 3) skew matrices
     w = jnp.stack([W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]], -1)

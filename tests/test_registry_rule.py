@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 import squeeze_jax as sj
-from squeeze_jax import estimators
 from squeeze_jax.distill import collect as C
+from squeeze_jax.estimators import families as estimators
 from squeeze_jax.perception import image_estimators as IE
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,7 +15,8 @@ from scipy import stats
 from scipy.spatial.transform import Rotation
 
 import squeeze_jax as sj
-from squeeze_jax import render
+from squeeze_jax.evaluation import rendered
+from squeeze_jax.perception import aruco, render
 
 
 @pytest.fixture(scope="module")
@@ -50,11 +51,11 @@ def test_render_detect_and_recover_pose(scene, renderer, poses):
     frame = renderer.render(q[0], jax.random.PRNGKey(0))
     chex.assert_shape(frame.rgb, (480, 640, 3))
     chex.assert_type(frame.rgb, np.uint8)
-    det = render.marker_from_image(frame.rgb, scene.K)
+    det = aruco.marker_from_image(frame.rgb, scene.K)
     assert det.valid, det.reason
-    uv, _ = render.true_marker_corners_px(scene, q[0])
+    uv, _ = aruco.true_marker_corners_px(scene, q[0])
     assert np.max(np.abs(det.corners - uv)) < 0.75  # px: intrinsics and texture orientation
-    T_C_E_hat = det.T_C_A @ render.T_A_E(scene)
+    T_C_E_hat = det.T_C_A @ aruco.T_A_E(scene)
     et, er = _errors(T_C_E_hat, T_C_E[0])
     assert et < 0.01 and er[0] < 2.0, (et, er)
 
@@ -64,11 +65,11 @@ def test_depth_is_metric(scene, renderer, poses):
     q, _ = poses
     frame = renderer.render(q[1], depth=True)
     chex.assert_shape(frame.depth, (480, 640))
-    uv, _ = render.true_marker_corners_px(scene, q[1])
+    uv, _ = aruco.true_marker_corners_px(scene, q[1])
     u, v = np.rint(uv.mean(0)).astype(int)
-    from squeeze_jax import kinematics
+    from squeeze_jax.robot import kinematics
 
-    T_C_M = np.asarray(scene.T_C_R @ kinematics._fk_marker(scene, q[1]))
+    T_C_M = np.asarray(scene.T_C_R @ kinematics.fk_marker_unchecked(scene, q[1]))
     # The printed face is 1 mm in front of the plate's centre plane.
     z_face = (T_C_M @ np.array([0.0, 0.0, -0.001, 1.0]))[2]
     assert abs(float(frame.depth[v, u]) - z_face) < 2e-3
@@ -96,7 +97,7 @@ def test_rendered_marker_has_the_estimator_signature(scene, poses):
     """``RenderedMarker(key, scene, q)`` -> (T (..., 4, 4), valid (...)) like the jitted
     estimators, and matches the truth within 1 cm / 2 degrees on every pose."""
     q, T_C_E = poses
-    est = render.RenderedMarker(scene)
+    est = aruco.RenderedMarker(scene)
     T, valid = est(jax.random.PRNGKey(1), scene, q.reshape(2, 2, 6))
     chex.assert_shape(T, (2, 2, 4, 4))
     chex.assert_shape(valid, (2, 2))
@@ -123,7 +124,7 @@ def test_corrupt_texture_warns_and_gives_invalid(scene, poses):
     q, _ = poses
     noise = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     with pytest.warns(UserWarning, match="does not decode as ArUco id 1"):
-        est = render.RenderedMarker(scene, renderer_kwargs={"texture": noise})
+        est = aruco.RenderedMarker(scene, renderer_kwargs={"texture": noise})
         est.renderer  # noqa: B018 - builds the renderer (and checks the texture)
     T, valid = est(jax.random.PRNGKey(0), scene, q[:1])
     assert not valid[0]
@@ -139,16 +140,16 @@ def test_corrupt_texture_warns_and_gives_invalid(scene, poses):
 
 def test_marker_not_detected_and_bad_images(scene):
     blank = np.full((480, 640, 3), 128, np.uint8)
-    det = render.marker_from_image(blank, scene.K)
+    det = aruco.marker_from_image(blank, scene.K)
     assert not det.valid and "not detected" in det.reason
     np.testing.assert_array_equal(det.T_C_A, np.eye(4))
     assert np.all(np.isnan(det.corners))
     with pytest.raises(ValueError, match="image"):
-        render.marker_from_image(blank.astype(np.float32), scene.K)
+        aruco.marker_from_image(blank.astype(np.float32), scene.K)
     with pytest.raises(ValueError, match="image"):
-        render.marker_from_image(blank[..., :2], scene.K)
+        aruco.marker_from_image(blank[..., :2], scene.K)
     with pytest.raises(ValueError, match="K"):
-        render.marker_from_image(blank, np.full((3, 3), np.nan))
+        aruco.marker_from_image(blank, np.full((3, 3), np.nan))
 
 
 def test_missing_gl_backend_is_a_clear_message(scene, poses, monkeypatch):
@@ -161,26 +162,15 @@ def test_missing_gl_backend_is_a_clear_message(scene, poses, monkeypatch):
         render.gl_backend()
     with pytest.raises(render.RenderError, match="apt install"):
         render.Renderer(scene)
-    est = render.RenderedMarker(scene)
+    est = aruco.RenderedMarker(scene)
     with pytest.warns(UserWarning, match="no headless OpenGL backend"):
         T, valid = est(jax.random.PRNGKey(0), scene, q[:2])
     assert not valid.any() and np.all(np.isfinite(T))
-    strict = render.RenderedMarker(scene, strict=True)
+    strict = aruco.RenderedMarker(scene, strict=True)
     with pytest.raises(render.RenderError):
         strict(jax.random.PRNGKey(0), scene, q[:1])
     with pytest.raises(ValueError, match="backend"):
         render.gl_backend("vulkan")
-
-
-def test_render_alias_keeps_every_public_name():
-    from squeeze_jax import perception
-
-    for name in render.__all__:
-        assert getattr(render, name) is (
-            getattr(perception.render, name, None)
-            or getattr(perception.aruco, name, None)
-            or getattr(perception.rollout, name)
-        ), name
 
 
 def test_render_input_errors(scene, renderer):
@@ -200,7 +190,7 @@ def test_spearman_matches_scipy():
     rng = np.random.default_rng(2)
     x = rng.normal(size=200)
     y = x + rng.normal(size=200)
-    assert render.spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic, abs=1e-12)
+    assert aruco.spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic, abs=1e-12)
 
 
 @pytest.mark.slow
@@ -251,19 +241,19 @@ def test_eval_render_cli_writes_report_and_video(tmp_path, scene):
     key = jax.random.PRNGKey(sj.evaluation.EVAL_SEED_OFFSET)
     k_reset, _ = jax.random.split(key)
     s0, _ = jax.jit(jax.vmap(env.reset))(jax.random.split(k_reset, 2))  # the rollout's program
-    est = render.RenderedMarker(scene)
-    r = render.rollout(env, lambda o, k: jax.numpy.int32(12), key, 2, est, progress=False)
+    est = aruco.RenderedMarker(scene)
+    r = rendered.rollout(env, lambda o, k: jax.numpy.int32(12), key, 2, est, progress=False)
     np.testing.assert_allclose(np.asarray(r.initial.q), np.asarray(s0.q))
     assert np.all(np.asarray(r.length) == 1) and np.all(np.asarray(r.stopped))
     np.testing.assert_array_equal(np.asarray(r.final.q), np.asarray(r.initial.q))
     # The rendered hand-eye oracle keeps the images it scored, so it never ends worse.
-    r = render.rollout(env, None, key, 2, est, progress=False, oracle="hand_eye")
+    r = rendered.rollout(env, None, key, 2, est, progress=False, oracle="hand_eye")
     np.testing.assert_allclose(np.asarray(r.initial.q), np.asarray(s0.q))
     et0, _ = sj.evaluation.hand_eye_errors(env, r.initial)
     et1, _ = sj.evaluation.hand_eye_errors(env, r.final)
     assert np.all(np.asarray(et1) <= np.asarray(et0) + 1e-7)
     with pytest.raises(ValueError, match="oracle"):
-        render.rollout(env, None, key, 2, est, progress=False, oracle="nope")
+        rendered.rollout(env, None, key, 2, est, progress=False, oracle="nope")
     est.close()
     # A model with no default image estimator (zero_shot) is refused with a clear message.
     rc = cli.main(

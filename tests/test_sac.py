@@ -17,8 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from squeeze_jax import sac
-from squeeze_jax.sac import losses, replay
+from squeeze_jax.rl import sac
+from squeeze_jax.rl.sac import losses, replay
 
 # These tests are bound by XLA's CPU compile time (a probe trains in ~0.1 s after a compile of
 # several seconds). LLVM -O0 halves the compile time; runtime and results are unaffected at the
@@ -26,7 +26,7 @@ from squeeze_jax.sac import losses, replay
 jit = functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
 
 # ---------------------------------------------------------------------------------------------
-# Probe environments (the env API of squeeze_jax.sac.train, single env, pure JAX)
+# Probe environments (the env API of squeeze_jax.rl.sac.train, single env, pure JAX)
 # ---------------------------------------------------------------------------------------------
 
 

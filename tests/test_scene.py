@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation as Rot
 
 import squeeze_jax as sj
-from squeeze_jax.scene import default_scene_path, import_mjx
+from squeeze_jax.robot.scene import default_scene_path, import_mjx
 
 # Reference: kortex_description gen3_lite (joint limits, FK check values at q = 0).
 LIMITS = [2.68, 2.61, 2.61, 2.60, 2.53, 2.60]

@@ -1,4 +1,4 @@
-"""squeeze_jax.schema: the typed fields and the safe YAML reader every user file goes
+"""squeeze_jax.core.schema: the typed fields and the safe YAML reader every user file goes
 through (manifests, cell files, industrial_calibration folders)."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from squeeze_jax.schema import Fields, SchemaError, inside, load_yaml
+from squeeze_jax.core.schema import Fields, SchemaError, inside, load_yaml
 
 F = Fields("rec.yaml")
 
@@ -95,7 +95,7 @@ def test_yaml_bombs_tags_cycles_and_special_files_are_refused(tmp_path):
 
 
 def test_intrinsics_plausible_for_real_cameras_and_refused_with_their_cause():
-    from squeeze_jax.schema import intrinsics_problem as problem
+    from squeeze_jax.core.schema import intrinsics_problem as problem
 
     # The paper's D435 at 640x480, the UR5e cell's Azure Kinect, the shared recording.
     assert problem(614.0474, 614.0447, 320.4499, 244.8173, 640, 480) is None

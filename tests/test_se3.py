@@ -1,4 +1,4 @@
-"""Tests for squeeze_jax.se3.
+"""Tests for squeeze_jax.core.se3.
 
 Conversions are checked against ``scipy.spatial.transform.Rotation`` on 10 000
 inputs per set (uniformly random rotations plus the numerically hard sets:
@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation as Rot
 
-from squeeze_jax import se3
+from squeeze_jax.core import se3
 
 N = 10_000
 TOL = {"float32": 1e-5, "float64": 1e-9}
@@ -338,7 +338,7 @@ BATCHES = [(), (5,), (2, 3)]
 def test_specs_cover_public_api():
     assert set(SPECS) == set(PUBLIC)
     # Each public function has an unchecked private twin for hot internal code.
-    assert all(callable(getattr(se3, "_" + name)) for name in PUBLIC)
+    assert all(callable(getattr(se3, name + "_unchecked")) for name in PUBLIC)
 
 
 def _example(kind, batch, dtype="float32", seed=0):

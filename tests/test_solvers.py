@@ -1,4 +1,4 @@
-"""Tests for squeeze_jax.solvers (PnP, square-marker IPPE, rigid registration).
+"""Tests for squeeze_jax.geometry.solvers (PnP, square-marker IPPE, rigid registration).
 
 References are OpenCV (float64) on the same correspondences and a numpy SVD. Every solver
 is jitted once per dtype at module scope through ``chex.assert_max_traces(n=1)`` and all
@@ -38,7 +38,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation as Rot
 
-from squeeze_jax import solvers
+from squeeze_jax.geometry import solvers
 
 K = np.array([[614.0474, 0.0, 320.4499], [0.0, 614.0447, 244.8173], [0.0, 0.0, 1.0]])
 B = 1000

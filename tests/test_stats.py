@@ -104,7 +104,7 @@ def test_add_auc_rejects_bad_threshold():
 
 
 def test_summary_traces_once_for_a_shape():
-    f = chex.assert_max_traces(sj.stats._summary, n=1)
+    f = chex.assert_max_traces(sj.stats.summary_unchecked, n=1)
     g = jax.jit(f)
     for seed in range(3):
         g(jax.random.uniform(jax.random.PRNGKey(seed), (20,)))

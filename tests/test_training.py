@@ -18,8 +18,8 @@ import pytest
 from flax import serialization
 
 import squeeze_jax as sj
-from squeeze_jax import sac, training
-from squeeze_jax.env import EnvConfig
+from squeeze_jax.rl import sac, training
+from squeeze_jax.rl.env import EnvConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = sac.SACConfig(
@@ -180,8 +180,8 @@ def test_env_batch_shards_over_two_forced_cpu_devices(full_run, tmp_path):
     ref, _ = run_chunk(fns.init(jax.random.PRNGKey(CFG.seed)))
     code = f"""
 import json, jax, numpy as np
-from squeeze_jax import training
-from squeeze_jax.sharding import shard_training_state
+from squeeze_jax.rl import training
+from squeeze_jax.core.sharding import shard_training_state
 assert len(jax.devices()) == 2
 cfg = training.config_from_dict(json.loads({json.dumps(training.config_to_dict(CFG))!r}))
 _, fns, run_chunk = training.build(cfg)
@@ -205,7 +205,7 @@ def test_policy_act_checks_obs_and_stops_on_garbage_under_jit():
     """Issue 12: policy.act(obs[:5]) raised a flax shape error and a NaN obs gave action 0.
     Eagerly a ValueError names obs; under jit a non-finite obs gives STOP (and valid False
     with ``with_valid``); finite observations act as before (the argmax of the logits)."""
-    from squeeze_jax.env import STOP
+    from squeeze_jax.rl.env import STOP
 
     pol = sj.load_policy(ROOT / "models" / "zero_shot")
     rng = np.random.default_rng(0)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import squeeze_jax as sj
-from squeeze_jax.validity import segment_distance
+from squeeze_jax.robot.validity import segment_distance
 
 
 def test_pairs_are_the_ones_mujoco_tests(scene):

@@ -40,7 +40,7 @@ def visited(env, act, key, episodes: int):
     import jax
     import jax.numpy as jnp
 
-    from squeeze_jax.env import STOP
+    from squeeze_jax.rl.env import STOP
 
     def body(carry, k):
         state, obs, done = carry
@@ -86,8 +86,8 @@ def along_set(
     import jax
 
     from squeeze_jax.distill.collect import frame_seed
-    from squeeze_jax.env import STOP, make_env
-    from squeeze_jax.training import load_policy
+    from squeeze_jax.rl.env import STOP, make_env
+    from squeeze_jax.rl.training import load_policy
 
     pol = load_policy(Path(policy_dir))
     env = make_env(env_config or pol.config.env)

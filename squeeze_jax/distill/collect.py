@@ -211,7 +211,7 @@ def _init_worker(specs, marker, depth, color_sigma, depth_sigma_m, renderer=None
     imported again in a spawned worker, whose registry starts empty."""
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
     from squeeze_jax.perception.render import Renderer, RenderError
-    from squeeze_jax.scene import load_scene
+    from squeeze_jax.robot.scene import load_scene
 
     for spec in imports:
         import_image_estimator(spec)
@@ -267,7 +267,7 @@ def _run_local(specs, marker, depth, noise, tasks, renderer=None):
 def _save_npz_atomic(path: Path, arrays: dict) -> None:
     import io
 
-    from squeeze_jax.training import atomic_write_bytes
+    from squeeze_jax.rl.training import atomic_write_bytes
 
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -346,7 +346,7 @@ def collect(
         DEPTH_SIGMA_M if depth_sigma_m is None else float(depth_sigma_m),
     )
     if T_C_E is None:
-        T_C_E = _true_T_C_E(q)
+        T_C_E = true_T_C_E(q)
     dirs = [Path(d) / "samples" for d in out_dirs]
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
@@ -496,14 +496,14 @@ def _all_invalid_message(spec, est, j, n, status, marker, depth, messages) -> st
     return " ".join(lines)
 
 
-def _true_T_C_E(q) -> np.ndarray:
+def true_T_C_E(q) -> np.ndarray:
     import jax
 
-    from squeeze_jax import kinematics
-    from squeeze_jax.scene import load_scene
+    from squeeze_jax.robot import kinematics
+    from squeeze_jax.robot.scene import load_scene
 
     scene = load_scene()
-    fk = jax.jit(jax.vmap(lambda qq: scene.T_C_R @ kinematics._fk(scene, qq)))
+    fk = jax.jit(jax.vmap(lambda qq: scene.T_C_R @ kinematics.fk_unchecked(scene, qq)))
     return np.asarray(fk(np.asarray(q, np.float32)), np.float64)
 
 

@@ -239,7 +239,7 @@ def fit(
 
 def fit_and_save(folder, train: dict, settings: dict, *, steps=None, progress=True, **kw):
     """Fit, then write ``surrogate.msgpack``, ``config.json``, ``fit_log.jsonl`` (atomic)."""
-    from squeeze_jax.training import atomic_write_bytes, atomic_write_text
+    from squeeze_jax.rl.training import atomic_write_bytes, atomic_write_text
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -37,14 +37,14 @@ class Job:
 
     @property
     def steps(self) -> tuple[float, float]:
-        from squeeze_jax import estimators
+        from squeeze_jax.estimators import families as estimators
 
         _, st, sr = estimators.FAMILIES[self.family]
         return float(st), float(sr)
 
 
 def plan_jobs(specs, out, family=None) -> list[Job]:
-    from squeeze_jax import estimators
+    from squeeze_jax.estimators import families as estimators
 
     specs = list(specs)
     if len(set(specs)) != len(specs):

@@ -81,7 +81,7 @@ def move_set(
     """
     import jax
 
-    from squeeze_jax.env import EnvConfig, make_env
+    from squeeze_jax.rl.env import EnvConfig, make_env
 
     cols, moves, qs, feas = {}, {}, [], []
     key = jax.random.PRNGKey(_pose_key(seed, "moves"))

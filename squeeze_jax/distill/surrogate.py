@@ -22,8 +22,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from squeeze_jax import kinematics
 from squeeze_jax.distill import model as M
+from squeeze_jax.robot import kinematics
 
 __all__ = ["DistilledParams", "make_estimator", "sample_error"]
 
@@ -54,7 +54,7 @@ def make_estimator(path, seed: int = 0, noise: float = 1.0, failures: float = 1.
     """The ``Estimator`` of the surrogate in folder ``path`` (``SurrogateError`` if it is
     missing or corrupt). ``seed`` is kept for the common signature; a distilled surrogate
     has one error field, its estimator's. ``noise``, ``failures``: see the module."""
-    from squeeze_jax.estimators import Estimator, _se3_perturb
+    from squeeze_jax.estimators.families import Estimator, se3_perturb
 
     for name, v in (("noise", noise), ("failures", failures)):
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.0 <= float(v) <= 1.0):
@@ -67,10 +67,10 @@ def make_estimator(path, seed: int = 0, noise: float = 1.0, failures: float = 1.
         return {"key": key}
 
     def solve(scene, q, m):
-        T_C_E = scene.T_C_R @ kinematics._fk(scene, q)
+        T_C_E = scene.T_C_R @ kinematics.fk_unchecked(scene, q)
         xi, valid = sample_error(sur, m["key"], T_C_E, q, noise, failures)
         xi = xi.astype(T_C_E.dtype)
-        return _se3_perturb(T_C_E, xi[:3], xi[3:]), valid
+        return se3_perturb(T_C_E, xi[:3], xi[3:]), valid
 
     p = DistilledParams(
         str(path), str(cfg.get("spec", "")), str(cfg.get("family", "depth")), noise, failures

@@ -103,7 +103,7 @@ def _pooled_rho(pred, draws) -> tuple[float, int]:
     return spearman(x[ok], y[ok]), int(ok.sum())
 
 
-def _median_valid(x, valid):
+def median_valid(x, valid):
     """Median over axis 0 of ``x`` where ``valid`` (NaN where no draw is valid)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns are meant
@@ -128,11 +128,11 @@ def errors(T_C_E, T_hat, T_C_R):
 def _draw_fn(sur: M.Surrogate):
     """The jitted (draws, poses) sampler of ``sur``, built once per surrogate."""
     if "_draw_fn" not in sur.__dict__:
-        from squeeze_jax.estimators import _se3_perturb
+        from squeeze_jax.estimators.families import se3_perturb
 
         def one(k, T, qq):
             xi, ok = sample_error(sur, k, T, qq)
-            return _se3_perturb(T, xi[:3], xi[3:]), ok
+            return se3_perturb(T, xi[:3], xi[3:]), ok
 
         sur._draw_fn = jax.jit(jax.vmap(jax.vmap(one, (0, 0, 0)), (0, None, None)))
     return sur._draw_fn
@@ -185,7 +185,7 @@ def _share(x1, x2):
 
 def validate(sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: int = 0) -> dict:
     """Validation numbers (see module doc) from collected ``heldout`` and ``moves`` samples."""
-    from squeeze_jax.scene import load_scene
+    from squeeze_jax.robot.scene import load_scene
 
     T_C_R = np.asarray(load_scene().T_C_R, np.float64)
     key = jax.random.PRNGKey(9_100_000 + seed)
@@ -205,7 +205,7 @@ def validate(sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: in
     v = np.asarray(h["valid"], bool)
     Ts, vs = surrogate_draws(sur, k_pose, T_pose, q_pose, n_draws)
     set_, ser, she = errors(T_pose[None], Ts, T_C_R)
-    typical = {n: _median_valid(x, vs) for n, x in (("et", set_), ("er", ser), ("he", she))}
+    typical = {n: median_valid(x, vs) for n, x in (("et", set_), ("er", ser), ("he", she))}
     per_pose = {}
     for name, vals in (("ee_et", et), ("ee_er", er), ("hand_eye_et", he)):
         d = _by_draw(vals, v, pidx, draw, n_pose)
@@ -277,7 +277,7 @@ def validate(sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: in
     T_cfg[mp[first]] = mv["T_C_E"][first]
     Tm, vm = surrogate_draws(sur, k_move, T_cfg, configs.reshape(-1, 6), n_draws)
     _, _, she_m = errors(T_cfg[None], Tm, T_C_R)
-    s_typ = _median_valid(she_m, vm).reshape(S, Cn)
+    s_typ = median_valid(she_m, vm).reshape(S, Cn)
     real_m = np.nanmean(d, 0)
     dr = real_m[:, cols] - real_m[:, :1]
     ds = s_typ[:, cols] - s_typ[:, :1]
@@ -383,8 +383,8 @@ def plot(folder: Path, sur: M.Surrogate, data: dict, val: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from squeeze_jax.report import _save
-    from squeeze_jax.scene import load_scene
+    from squeeze_jax.evaluation.report import save_figure
+    from squeeze_jax.robot.scene import load_scene
 
     rows = [json.loads(x) for x in (folder / "fit_log.jsonl").read_text().splitlines() if x]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -413,12 +413,12 @@ def plot(folder: Path, sur: M.Surrogate, data: dict, val: dict) -> None:
     ax[1].grid(alpha=0.3)
     fig.suptitle(f"distilled {sur.config.get('name', '')}")
     fig.tight_layout()
-    _save(fig, folder / "fit.png")
+    save_figure(fig, folder / "fit.png")
     plt.close(fig)
 
 
 def validate_and_save(folder, sur: M.Surrogate, data: dict, steps) -> dict:
-    from squeeze_jax.training import atomic_write_text
+    from squeeze_jax.rl.training import atomic_write_text
 
     folder = Path(folder)
     val = validate(sur, data, steps)

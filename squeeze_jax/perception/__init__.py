@@ -18,6 +18,7 @@ The image pipeline, in the order the data flows:
   on rendered images (``estimators.make("rendered", image_estimator=NAME)``).
 """
 
+from squeeze_jax.evaluation import rendered as rollout
 from squeeze_jax.perception import (
     aruco,
     callback,
@@ -27,14 +28,8 @@ from squeeze_jax.perception import (
     network,
     render,
     rgbd,
-    rollout,
 )
-from squeeze_jax.perception.aruco import (
-    T_A_E,
-    MarkerDetection,
-    RenderedMarker,
-    marker_from_image,
-)
+from squeeze_jax.perception.aruco import T_A_E, MarkerDetection, RenderedMarker, marker_from_image
 from squeeze_jax.perception.image_estimators import (
     IMAGE_ESTIMATORS,
     RenderedEstimator,

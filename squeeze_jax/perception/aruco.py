@@ -20,14 +20,14 @@ import jax
 import numpy as np
 
 from squeeze_jax.perception.render import (
-    _T_M_ARUCO,
     ARUCO_DICT,
     ARUCO_ID,
     COLOR_SIGMA,
+    T_M_ARUCO,
     ImageDetection,
     RendersAtQ,
 )
-from squeeze_jax.scene import Scene
+from squeeze_jax.robot.scene import Scene
 
 __all__ = [
     "MarkerDetection",
@@ -58,7 +58,7 @@ def T_A_E(scene: Scene) -> np.ndarray:
     """The end-effector in the ArUco detection frame A, for the nominal plate mounting."""
     T_6_E = np.asarray(scene.T_6_E, np.float64)
     T_6_M = np.asarray(scene.T_6_M, np.float64)
-    return np.linalg.inv(np.linalg.inv(T_6_E) @ T_6_M @ _T_M_ARUCO)
+    return np.linalg.inv(np.linalg.inv(T_6_E) @ T_6_M @ T_M_ARUCO)
 
 
 def marker_from_image(
@@ -176,13 +176,19 @@ class RenderedMarker(RendersAtQ):
 def true_marker_corners_px(scene: Scene, q) -> tuple[np.ndarray, np.ndarray]:
     """Projected true plate corners (..., 4, 2) (IPPE_SQUARE order, nominal mounting) and
     the cosine of the viewing angle (...,) for configurations ``q`` (..., n)."""
-    from squeeze_jax import camera, kinematics
-    from squeeze_jax.estimators import marker_corners
+    from squeeze_jax.estimators.families import marker_corners
+    from squeeze_jax.robot import camera, kinematics
 
     q = jax.numpy.asarray(q)
-    T_C_A = scene.T_C_R @ kinematics._fk_marker(scene, q) @ jax.numpy.asarray(_T_M_ARUCO, q.dtype)
+    T_C_A = (
+        scene.T_C_R
+        @ kinematics.fk_marker_unchecked(scene, q)
+        @ jax.numpy.asarray(T_M_ARUCO, q.dtype)
+    )
     corners = jax.numpy.asarray(marker_corners(scene.marker_side), q.dtype)
-    uv, _ = jax.vmap(lambda T: camera._project(scene.K, T, corners))(T_C_A.reshape(-1, 4, 4))
+    uv, _ = jax.vmap(lambda T: camera.project_unchecked(scene.K, T, corners))(
+        T_C_A.reshape(-1, 4, 4)
+    )
     t = T_C_A[..., :3, 3]
     cos_view = -jax.numpy.sum(T_C_A[..., :3, 2] * t, -1) / jax.numpy.linalg.norm(t, axis=-1)
     return np.asarray(uv).reshape(q.shape[:-1] + (4, 2)), np.asarray(cos_view)
@@ -205,7 +211,7 @@ def spearman(x, y) -> float:
     return float(np.corrcoef(ranks(x), ranks(y))[0, 1])
 
 
-def _pose_errors(T, T_true):
+def pose_errors(T, T_true):
     et = np.linalg.norm(T[..., :3, 3] - T_true[..., :3, 3], axis=-1)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2) @ T_true[..., :3, :3]
     c = np.clip((np.trace(Rt, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
@@ -230,8 +236,8 @@ def compare_surrogate(
     the rank correlation of the two single draws and of the render against the
     surrogate's mean over draws (its expected error at that pose), and corner statistics.
     """
-    from squeeze_jax import estimators as est_lib
-    from squeeze_jax import sampling
+    from squeeze_jax.estimators import families as est_lib
+    from squeeze_jax.robot import sampling
 
     key = jax.random.PRNGKey(3_000_017) if key is None else key
     est = estimator if estimator is not None else est_lib.make("marker")
@@ -259,9 +265,9 @@ def compare_surrogate(
     draws_out = [f(k, qj) for k in jax.random.split(k_sur, draws)]
     T_d = np.stack([np.asarray(T) for T, _ in draws_out])
     v_d = np.stack([np.asarray(v) for _, v in draws_out])
-    et_r, er_r = _pose_errors(T_r, T_true)
-    et_s, er_s = _pose_errors(T_s, T_true)
-    et_d, er_d = _pose_errors(T_d, T_true[None])
+    et_r, er_r = pose_errors(T_r, T_true)
+    et_s, er_s = pose_errors(T_s, T_true)
+    et_d, er_d = pose_errors(T_d, T_true[None])
     both = v_r & v_s & v_d.all(0)
     uv, cos_view = true_marker_corners_px(scene, q)
     dr = (C - uv)[v_r]
@@ -296,9 +302,9 @@ def compare_surrogate(
 
 def plot_comparison(cmp: dict, path) -> None:
     """Scatter of rendered vs surrogate end-effector errors (εt cm, εr °) per pose."""
-    from squeeze_jax.report import _plt, _save
+    from squeeze_jax.evaluation.report import pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     b = cmp["both"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.4))
     for ax, k, scale, unit in ((axes[0], "et", 100.0, "cm"), (axes[1], "er", 180 / np.pi, "°")):
@@ -328,4 +334,4 @@ def plot_comparison(cmp: dict, path) -> None:
         ax.legend(fontsize=7)
     fig.suptitle(f"End-effector error per pose, {int(b.sum())} poses: rendered ArUco vs surrogate")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)

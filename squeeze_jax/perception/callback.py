@@ -40,7 +40,7 @@ def _host_estimator(spec: str):
     if spec not in _HOST:
         from squeeze_jax.distill.collect import resolve
         from squeeze_jax.perception.image_estimators import RenderedEstimator
-        from squeeze_jax.scene import load_scene
+        from squeeze_jax.robot.scene import load_scene
 
         _HOST[spec] = RenderedEstimator(load_scene(), resolve(spec), strict=True)
     return _HOST[spec]
@@ -52,9 +52,9 @@ def make_estimator(image_estimator: str, seed: int = 0):
     built-ins, ``image_estimators.register_image_estimator``, or a ``module:function`` a
     command line imported with ``distill.collect.import_image_estimator``): it usually
     comes from a run's ``config.json``, so it is never imported here."""
-    from squeeze_jax import estimators
     from squeeze_jax.distill.collect import resolve
     from squeeze_jax.distill.pipeline import FAMILY_OF
+    from squeeze_jax.estimators import families as estimators
 
     spec = str(image_estimator)
     resolve(spec)  # a bad or unregistered spec fails here, at the API boundary

@@ -59,9 +59,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from squeeze_jax import camera, kinematics, sampling
-from squeeze_jax.sampling import PoseRanges
-from squeeze_jax.scene import default_scene_path, load_scene
+from squeeze_jax.robot import camera, kinematics, sampling
+from squeeze_jax.robot.sampling import PoseRanges
+from squeeze_jax.robot.scene import default_scene_path, load_scene
 
 __all__ = [
     "DATA_RANGES",
@@ -334,7 +334,7 @@ def build_dr_model(path=None, n_distractors: int = 6) -> mujoco.MjModel:
     nominal look renders exactly as ``scene.mj_model`` does.
 
     Args:
-      path: the MJCF (default ``squeeze_jax.scene.default_scene_path()``).
+      path: the MJCF (default ``squeeze_jax.robot.scene.default_scene_path()``).
       n_distractors: number of distractor geoms.
     """
     n_distractors = _check_int("n_distractors", n_distractors, 0, 64)
@@ -613,7 +613,7 @@ def keypoint_labels(q) -> dict[str, np.ndarray]:
     """Float64 labels of joint configurations ``q`` (n, 6) in the shipped scene.
 
     Returns ``T_C_E`` (n, 4, 4) = ``scene.T_C_R @ fk(scene, q)``, the keypoints' pixels
-    ``uv`` (n, 9, 2) and depths ``z`` (n, 9) from ``camera._project(scene.K, T_C_E,
+    ``uv`` (n, 9, 2) and depths ``z`` (n, 9) from ``camera.project_unchecked(scene.K, T_C_E,
     scene.keypoints_E)`` and ``in_image`` (n, 9), all computed under ``jax.enable_x64``.
     """
     q = np.asarray(q, np.float64)
@@ -625,7 +625,7 @@ def keypoint_labels(q) -> dict[str, np.ndarray]:
 
             def one(qi):
                 T_C_E = s64.T_C_R @ kinematics.fk(s64, qi)
-                uv, z = camera._project(s64.K, T_C_E, s64.keypoints_E)
+                uv, z = camera.project_unchecked(s64.K, T_C_E, s64.keypoints_E)
                 return T_C_E, uv, z, camera.in_image(uv, z, s64.image_size)
 
             _CACHE["labels"] = jax.jit(jax.vmap(one))

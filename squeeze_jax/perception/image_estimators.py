@@ -37,13 +37,8 @@ from typing import Any
 import numpy as np
 
 from squeeze_jax.perception import aruco
-from squeeze_jax.perception.render import (
-    COLOR_SIGMA,
-    DEPTH_SIGMA_M,
-    ImageDetection,
-    RendersAtQ,
-)
-from squeeze_jax.scene import Scene
+from squeeze_jax.perception.render import COLOR_SIGMA, DEPTH_SIGMA_M, ImageDetection, RendersAtQ
+from squeeze_jax.robot.scene import Scene
 
 __all__ = [
     "IMAGE_ESTIMATORS",

@@ -221,9 +221,9 @@ def _device_data(split: dict) -> dict:
 
 
 def plot_losses(log: list[dict], path) -> None:
-    from squeeze_jax.report import _plt, _save
+    from squeeze_jax.evaluation.report import pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     tr = [r for r in log if r["kind"] == "train"]
     va = [r for r in log if r["kind"] == "val"]
@@ -251,7 +251,7 @@ def plot_losses(log: list[dict], path) -> None:
     ax[1].legend()
     fig.suptitle("Keypoint network training")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def run(
@@ -260,7 +260,7 @@ def run(
     """Train on ``data_dir`` (``make_dataset.py``'s output) into ``out``; resumes from
     ``out/checkpoint.msgpack`` if present. Returns the final validation metrics."""
     from squeeze_jax.perception import dataset
-    from squeeze_jax.training import atomic_write_bytes, atomic_write_text
+    from squeeze_jax.rl.training import atomic_write_bytes, atomic_write_text
 
     cfg.validate()
     out = Path(out)

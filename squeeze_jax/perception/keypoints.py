@@ -83,7 +83,7 @@ def _missing(path, why: str) -> str:
 
 def save_weights(path, w: KeypointWeights) -> None:
     """Write ``w`` to ``path`` atomically (flax msgpack)."""
-    from squeeze_jax.training import atomic_write_bytes
+    from squeeze_jax.rl.training import atomic_write_bytes
 
     blob = {
         "format": "squeeze_jax.keypoint_net/1",
@@ -239,11 +239,11 @@ class KeypointDetection(NamedTuple):
 
 @functools.lru_cache(maxsize=8)
 def _pnp_fn(iters: int, max_rms_px: float):
-    from squeeze_jax import solvers
+    from squeeze_jax.geometry import solvers
 
     def f(K, P, uv, w):
-        T, ok = solvers._pnp(K, P, uv, w, max_rms_px, iters=iters, fast=False)
-        e = jnp.linalg.norm(solvers._reproject(K, T[:3, :3], T[:3, 3], P)[0] - uv, axis=-1)
+        T, ok = solvers.pnp_unchecked(K, P, uv, w, max_rms_px, iters=iters, fast=False)
+        e = jnp.linalg.norm(solvers.reproject(K, T[:3, :3], T[:3, 3], P)[0] - uv, axis=-1)
         rms = jnp.sqrt(jnp.sum(w * e**2) / jnp.maximum(jnp.sum(w), 1.0))
         return T, ok, rms
 
@@ -336,7 +336,7 @@ class KeypointEstimator:
 
 
 def _check_scene(scene) -> None:
-    from squeeze_jax.scene import Scene
+    from squeeze_jax.robot.scene import Scene
 
     if not isinstance(scene, Scene):
         raise ValueError(f"scene: a squeeze_jax Scene (sj.load_scene()), got {type(scene)}")

@@ -54,7 +54,7 @@ import cv2
 import numpy as np
 import small_gicp
 
-from squeeze_jax._checks import transform_p
+from squeeze_jax.core.checks import transform_p
 
 __all__ = [
     "METHODS",

@@ -41,8 +41,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from squeeze_jax import handeye
-from squeeze_jax._checks import check_int, check_real
+from squeeze_jax.calibration import handeye
+from squeeze_jax.core.checks import check_int, check_real
 
 __all__ = [
     "Calibration",
@@ -167,9 +167,9 @@ def measure(manifest, *, progress: bool = False, check_intrinsics: bool = True) 
 
     from tqdm.auto import tqdm
 
+    from squeeze_jax.core.schema import intrinsics_problem
     from squeeze_jax.recorded.manifest import ManifestError
     from squeeze_jax.recorded.targets import detect, read_image
-    from squeeze_jax.schema import intrinsics_problem
 
     failed, seen = [], {}  # seen: name -> (image size, Detection)
     for s in tqdm(manifest.samples, desc="detect", unit="image", disable=not progress or None):
@@ -225,8 +225,10 @@ def _solve(T_R_E, T_C_M, method, tsai_pairs="all"):
     ``tsai_pairs``: the pose pairs Tsai solves on (``TSAI_PAIRS``)."""
     T_R_E, T_C_M = jnp.asarray(T_R_E), jnp.asarray(T_C_M)
     pa = TSAI_PAIRS[tsai_pairs] if method == "tsai" else None
-    T_C_R, T_E_M, ok = handeye._hand_eye(T_R_E, T_C_M, method=method, pair_angles=pa)
-    T_C_R2, T_E_M2, ok2 = handeye._refine(T_R_E, T_C_M, T_C_R, T_E_M, iters=20, scale=ROT_SCALE_M)
+    T_C_R, T_E_M, ok = handeye.hand_eye_unchecked(T_R_E, T_C_M, method=method, pair_angles=pa)
+    T_C_R2, T_E_M2, ok2 = handeye.refine_unchecked(
+        T_R_E, T_C_M, T_C_R, T_E_M, iters=20, scale=ROT_SCALE_M
+    )
     return T_C_R, T_E_M, ok, T_C_R2, T_E_M2, ok & ok2
 
 

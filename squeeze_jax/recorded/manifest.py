@@ -15,7 +15,7 @@ A manifest (YAML or JSON) lists the samples of a hand-eye recording::
 
 Quaternions are ``[qx, qy, qz, qw]`` (scalar last, Hamilton), translations in metres,
 intrinsics in pixels, image paths relative to the manifest (or absolute). Every field is
-typed and checked by ``squeeze_jax.schema``; ``load_manifest`` raises a ``ManifestError``
+typed and checked by ``squeeze_jax.core.schema``; ``load_manifest`` raises a ``ManifestError``
 naming the file and the field for: a missing key; a key nobody reads (``camera.k1``,
 ``camera.distortion``: the distortion would silently be zero); the wrong type (``fx: true``,
 ``squares: "5x7"``, ``id: "ten"``, ``dist: "0 0 0 0"``); a quaternion that is not unit; a
@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from squeeze_jax.schema import (
+from squeeze_jax.core.schema import (
     Fields,
     SchemaError,
     inside,
