@@ -31,8 +31,15 @@ import jax
 import numpy as np
 
 import squeeze_jax as sj
+from squeeze_jax import estimators
+from squeeze_jax.core.stats import spearman
 from squeeze_jax.distill import collect, model, plan, validate
-from squeeze_jax.estimators import families as estimators
+from squeeze_jax.perception.image_estimators import (
+    CollectError,
+    RenderedEstimator,
+    import_image_estimator,
+    resolve,
+)
 
 
 def _data(folder: Path, sur) -> dict:
@@ -73,13 +80,11 @@ def cmd_speed(folders, n_frames: int = 20):
     for f in folders:  # the real estimators, through the registry only (never imported)
         spec = model.load(f).config["spec"]
         try:
-            real_fns[f] = collect.resolve(spec)
-        except collect.CollectError as e:
+            real_fns[f] = resolve(spec)
+        except CollectError as e:
             raise SystemExit(f"{Path(f) / 'config.json'}: spec: {e}") from None
     scene = sj.load_scene()
     q = np.asarray(sj.sample_initial(scene, jax.random.PRNGKey(7_000_001), 1024).q)
-    from squeeze_jax.perception.image_estimators import RenderedEstimator
-
     print(
         "| estimator | surrogate µs / estimate (batch 1024) | rendered + real ms / estimate "
         "| ratio |"
@@ -143,9 +148,9 @@ def cmd_along(folders, n_draws: int = 32):
             sur, jax.random.PRNGKey(9_200_000), d["T_C_E"], d["q"], n_draws
         )
         _, _, she = validate.errors(np.asarray(d["T_C_E"])[None], Ts, T_C_R)
-        ds = delta(validate._median_valid(she, vs))
+        ds = delta(validate.median_valid(she, vs))
         ok = np.isfinite(dr) & np.isfinite(ds)
-        rho = validate.spearman(dr[ok], ds[ok])
+        rho = spearman(dr[ok], ds[ok])
         full = np.isfinite(dr).all(1) & np.isfinite(ds).all(1)
         agree = float(np.mean(np.argmin(dr[full], 1) == np.argmin(ds[full], 1)))
         fitted = (sur.config.get("along") or {}).get("policy") == a["policy"]
@@ -169,8 +174,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     for spec in args.image_estimator:
         try:
-            collect.import_image_estimator(spec)
-        except collect.CollectError as e:
+            import_image_estimator(spec)
+        except CollectError as e:
             ap.error(f"--image-estimator: {e}")
     if args.what in ("validate", "all"):
         cmd_validate(args.folders)

@@ -24,8 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import squeeze_jax as sj
-from squeeze_jax.estimators import families as estimators
-from squeeze_jax.geometry import solvers
+from squeeze_jax import estimators, geometry
 
 TUNING_SEED = 20_250_001
 FAMILIES = ("depth", "keypoint", "zero_shot", "marker")
@@ -155,7 +154,7 @@ def figures(scene, out: Path, seed: int = 0):
     T_C_E = scene.T_C_R @ s.T_R_E
     uv, _ = sj.camera.project(scene.K, T_C_E, scene.keypoints_E)
     sigmas = np.arange(0, 21, 2.0)
-    pnp = jax.jit(lambda u: solvers.pnp(scene.K, scene.keypoints_E, u, max_rms_px=1e9))
+    pnp = jax.jit(lambda u: geometry.pnp(scene.K, scene.keypoints_E, u, max_rms_px=1e9))
     fig, axs = plt.subplots(1, 2, figsize=(11, 4))
     names = [f"corner {k}" for k in range(8)] + ["centroid"]
     for k in range(9):

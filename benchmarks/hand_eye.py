@@ -25,38 +25,25 @@ import numpy as np
 from scipy.spatial.transform import Rotation as Rot
 
 import squeeze_jax as sj
-from squeeze_jax.calibration.handeye import HAND_EYE_METHODS, hand_eye_unchecked
-
-CV_AXXB = {
-    "tsai": cv2.CALIB_HAND_EYE_TSAI,
-    "park": cv2.CALIB_HAND_EYE_PARK,
-    "horaud": cv2.CALIB_HAND_EYE_HORAUD,
-    "andreff": cv2.CALIB_HAND_EYE_ANDREFF,
-    "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
-}
-CV_RW = {"shah": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH, "li": cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI}
-
-
-def _T(rvec, t):
-    T = np.eye(4)
-    T[:3, :3] = Rot.from_rotvec(rvec).as_matrix()
-    T[:3, 3] = t
-    return T
+from squeeze_jax.calibration.methods import HAND_EYE_METHODS, hand_eye_unchecked
+from squeeze_jax.testing import OPENCV_HAND_EYE, OPENCV_ROBOT_WORLD, rotvec_transform
 
 
 def make_problems(n: int, k: int, seed: int = 0):
     """n problems of k poses: T_R_E (n, k, 4, 4), T_C_M (n, k, 4, 4), the truth T_C_R."""
     rng = np.random.default_rng(seed)
-    T_C_R = _T([0.3, -2.5, 0.4], [0.1, -0.2, 1.2])
+    T_C_R = rotvec_transform([0.3, -2.5, 0.4], [0.1, -0.2, 1.2])
     T_R_E = np.empty((n, k, 4, 4))
     T_C_M = np.empty((n, k, 4, 4))
     for p in range(n):
-        T_E_M = _T(rng.normal(0, 0.3, 3), rng.normal(0, 0.05, 3))
+        T_E_M = rotvec_transform(rng.normal(0, 0.3, 3), rng.normal(0, 0.05, 3))
         for i in range(k):
-            T_R_E[p, i] = _T(rng.normal(0, 0.6, 3), rng.uniform([0.2, -0.3, 0.1], [0.6, 0.3, 0.6]))
+            T_R_E[p, i] = rotvec_transform(
+                rng.normal(0, 0.6, 3), rng.uniform([0.2, -0.3, 0.1], [0.6, 0.3, 0.6])
+            )
             T = T_C_R @ T_R_E[p, i] @ T_E_M
             rv = Rot.from_matrix(T[:3, :3]).as_rotvec() + rng.normal(0, 0.002, 3)
-            T_C_M[p, i] = _T(rv, T[:3, 3] + rng.normal(0, 0.005, 3))
+            T_C_M[p, i] = rotvec_transform(rv, T[:3, 3] + rng.normal(0, 0.005, 3))
     return T_R_E, T_C_M, T_C_R
 
 
@@ -73,7 +60,7 @@ def cv2_inputs(T_R_E, T_C_M, method):
     """Per problem, the argument lists OpenCV wants (converted outside the timed loop)."""
     out = []
     for Te, Tm in zip(T_R_E, T_C_M):
-        if method in CV_AXXB:  # eye-to-hand: pass base->gripper as "gripper2base"
+        if method in OPENCV_HAND_EYE:  # eye-to-hand: pass base->gripper as "gripper2base"
             G = np.linalg.inv(Te)
             out.append((list(G[:, :3, :3]), list(G[:, :3, 3:]),
                         list(Tm[:, :3, :3]), list(Tm[:, :3, 3:])))  # fmt: skip
@@ -85,12 +72,12 @@ def cv2_inputs(T_R_E, T_C_M, method):
 
 def run_cv2(inputs, method):
     res = []
-    if method in CV_AXXB:
-        flag = CV_AXXB[method]
+    if method in OPENCV_HAND_EYE:
+        flag = OPENCV_HAND_EYE[method]
         for a, b, c, d in inputs:
             res.append(cv2.calibrateHandEye(a, b, c, d, method=flag))
     else:
-        flag = CV_RW[method]
+        flag = OPENCV_ROBOT_WORLD[method]
         for a, b, c, d in inputs:
             res.append(cv2.calibrateRobotWorldHandEye(a, b, c, d, method=flag))
     return res
@@ -130,7 +117,7 @@ def main(argv=None):
         run_cv2(inputs[:5], m)  # warm up
         t_cv = _best(lambda inputs=inputs, m=m: run_cv2(inputs, m), max(1, args.reps // 2))
         res = run_cv2(inputs, m)
-        if m in CV_AXXB:
+        if m in OPENCV_HAND_EYE:
             t_cv_est = np.array([np.linalg.inv(_Rt(R, t))[:3, 3] for R, t in res])
         else:
             t_cv_est = np.array([r[3].ravel() for r in res])

@@ -11,7 +11,7 @@ components down to 1e-7 rad), ``near_pi`` (poses I and exp((π - δ) n_k), δ do
 within δ of 180 degrees). For every method and dtype it prints, on the unmasked answers:
 
 * ``c``: the largest error / (eps ((1 + L) / s1)^3) over the problems whose error is
-  above round-off and below 1e-2 (the envelope; ``handeye._COND`` holds twice it);
+  above round-off and below 1e-2 (the envelope; ``calibration.COND_LIMITS`` holds twice it);
 * ``lies``: problems with ``valid`` True but an error above the acceptance tolerance
   (1e-3 in float32, 1e-6 in float64), which must be 0;
 * ``valid``: the share of valid problems per class (how much the flag refuses);
@@ -32,44 +32,34 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation as Rot
 
-from squeeze_jax.calibration import handeye as he
+from squeeze_jax import calibration
+from squeeze_jax.calibration.methods import hand_eye_raw
+from squeeze_jax.testing import transform, unit_vectors
 
 CLASSES = ("tiny", "scaled", "aniso", "near_pi", "exact_pi", "rx_pi")
 TOL = {"float32": 1e-3, "float64": 1e-6}
 
 
-def _T(R, t):
-    out = np.tile(np.eye(4), np.shape(R)[:-2] + (1, 1))
-    out[..., :3, :3] = R
-    out[..., :3, 3] = t
-    return out
-
-
-def _unit(rng, n):
-    a = rng.normal(size=(n, 3))
-    return a / np.linalg.norm(a, axis=-1, keepdims=True)
-
-
 def motions(rng, cls, K):
     """K hand rotations (K, 3, 3) of class ``cls`` (before a random common rotation)."""
     if cls == "tiny":
-        v = _unit(rng, K) * 10 ** -rng.uniform(0.5, 7)
+        v = unit_vectors(rng, K) * 10 ** -rng.uniform(0.5, 7)
         v[0] = 0
     elif cls == "scaled":
-        v = _unit(rng, K) * rng.uniform(0.2, 1.5, (K, 1)) * 10 ** -rng.uniform(0, 7)
+        v = unit_vectors(rng, K) * rng.uniform(0.2, 1.5, (K, 1)) * 10 ** -rng.uniform(0, 7)
     elif cls == "aniso":
         v = np.zeros((K, 3))
         v[:, 2] = rng.uniform(-1, 1, K) * rng.uniform(0.3, 1.4)
         v[:, :2] = rng.normal(size=(K, 2)) * 10 ** -rng.uniform(1, 7)
     elif cls == "near_pi":
         d = 0.0 if rng.random() < 0.2 else 10 ** -rng.uniform(0, 12)
-        v = _unit(rng, K) * (np.pi - d)
+        v = unit_vectors(rng, K) * (np.pi - d)
         v[0] = 0
     elif cls == "exact_pi":
         R = [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]
         return np.stack([R[k % 4] for k in range(K)])
     else:  # rx_pi: generic motions
-        v = _unit(rng, K) * rng.uniform(0.3, 1.5, (K, 1))
+        v = unit_vectors(rng, K) * rng.uniform(0.3, 1.5, (K, 1))
     return Rot.from_rotvec(v).as_matrix()
 
 
@@ -81,14 +71,16 @@ def problems(rng, n, K):
         for _ in range(n):
             L = 10 ** rng.uniform(-1, np.log10(2))
             R = motions(rng, cls, K) @ Rot.random(random_state=rng).as_matrix()
-            T_R_E = _T(R, rng.uniform(-1, 1, (K, 3)) * L)
+            T_R_E = transform(R, rng.uniform(-1, 1, (K, 3)) * L)
             if cls == "rx_pi":
                 d = 0.0 if rng.random() < 0.2 else 10 ** -rng.uniform(0, 12)
-                R_C_R = Rot.from_rotvec(_unit(rng, 1)[0] * (np.pi - d)).as_matrix()
+                R_C_R = Rot.from_rotvec(unit_vectors(rng, 1)[0] * (np.pi - d)).as_matrix()
             else:
                 R_C_R = Rot.random(random_state=rng).as_matrix()
-            T_C_R = _T(R_C_R, rng.uniform(-1, 1, 3) * L)
-            T_E_M = _T(Rot.random(random_state=rng).as_matrix(), rng.uniform(-1, 1, 3) * 0.1 * L)
+            T_C_R = transform(R_C_R, rng.uniform(-1, 1, 3) * L)
+            T_E_M = transform(
+                Rot.random(random_state=rng).as_matrix(), rng.uniform(-1, 1, 3) * 0.1 * L
+            )
             P.append((T_R_E, T_C_R @ T_R_E @ T_E_M, T_C_R, T_E_M))
         out[cls] = tuple(np.stack([p[i] for p in P]) for i in range(4))
     return out
@@ -126,7 +118,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--problems", type=int, default=150, help="per class and K")
     ap.add_argument("--poses", default="5,10")
-    ap.add_argument("--methods", default=",".join(he.HAND_EYE_METHODS))
+    ap.add_argument("--methods", default=",".join(calibration.HAND_EYE_METHODS))
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     t0 = time.time()
@@ -147,7 +139,7 @@ def main(argv=None):
             with jax.enable_x64(True) if dt == "float64" else contextlib.nullcontext():
                 for d in data.values():
                     A, B, Z0, X0 = (np.concatenate([d[c][i] for c in CLASSES]) for i in range(4))
-                    Z, X, v, _ = he.hand_eye_raw(jnp.asarray(A, dt), jnp.asarray(B, dt), method=m)
+                    Z, X, v, _ = hand_eye_raw(jnp.asarray(A, dt), jnp.asarray(B, dt), method=m)
                     e, v = errors(Z, X, Z0, X0), np.asarray(v)
                     lies += int(np.sum(v & (e > TOL[dt])))
                     emax = max(emax, float(np.max(e[v], initial=0.0)))
@@ -160,7 +152,7 @@ def main(argv=None):
                     mid = (e > 100 * eps) & (e < 1e-2) & (cls < 3)  # tiny, scaled, aniso
                     r = e[mid] / (eps * spread_model(A, B, L)[mid])
                     c_env = max(c_env, float(np.max(r, initial=0.0)))
-            c_used = he.COND_LIMITS[m][0 if dt == "float32" else 1]
+            c_used = calibration.COND_LIMITS[m][0 if dt == "float32" else 1]
             vs = " | ".join(f"{np.mean(np.concatenate(valid[c])):.2f}" for c in CLASSES)
             print(
                 f"| {m} | {dt} | {c_env:.2g} | {c_used:g} | {lies} | {emax:.1e} | {vs} |",

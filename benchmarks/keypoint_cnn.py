@@ -32,14 +32,14 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import numpy as np
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-
-import squeeze_jax as sj  # noqa: E402
+import squeeze_jax as sj
 from squeeze_jax.calibration.single import calibrate_unchecked
-from squeeze_jax.perception import aruco, image_estimators, keypoints
+from squeeze_jax.core.stats import spearman
+from squeeze_jax.evaluation.surrogate_study import pose_errors
+from squeeze_jax.perception import image_estimators, keypoints
 from squeeze_jax.perception.render import Renderer
 
 ERRORS_KEY, NOISE_KEY, REPEAT_KEY = 6_000_011, 6_100_003, 6_200_003
@@ -99,7 +99,7 @@ def _render_and_estimate(scene, q, keys, kp, rgbd, progress=True, batch=16):
 
 def _hand_eye_errors(scene, T_C_E_hat, T_R_E):
     T_C_R = np.asarray(jax.jit(jax.vmap(calibrate_unchecked))(T_C_E_hat, T_R_E), np.float64)
-    return aruco._pose_errors(T_C_R, np.asarray(scene.T_C_R, np.float64)[None])
+    return pose_errors(T_C_R, np.asarray(scene.T_C_R, np.float64)[None])
 
 
 def errors(args) -> dict:
@@ -131,7 +131,7 @@ def errors(args) -> dict:
     print("| estimator | error | mean±std | median±MAD | P90 | P99 |")
     print("|---|---|---|---|---|---|")
     for name, T, v in (("keypoint_cnn", T_rgb, v_rgb), ("keypoint_cnn_rgbd", T_d, v_d)):
-        et, er = aruco._pose_errors(T, T_true)
+        et, er = pose_errors(T, T_true)
         het, her = _hand_eye_errors(scene, T, T_R_E)
         et_cm, er_deg = et[v] * 100, np.degrees(er[v])
         het_cm, her_deg = het[v] * 100, np.degrees(her[v])
@@ -205,7 +205,7 @@ def errors(args) -> dict:
 
 
 def _plot_failures(out, pose6, path) -> None:
-    from squeeze_jax.evaluation.report import pyplot, save_figure
+    from squeeze_jax.core.plotting import pyplot, save_figure
 
     plt = pyplot()
     o = out["variants"]["keypoint_cnn"]
@@ -264,12 +264,12 @@ def repeatability(args) -> None:
     print("|---|---|---|---|")
     for name, Ts in runs.items():
         keep = np.all(valid[name], axis=0)
-        errs = [aruco._pose_errors(T[keep], T_true[keep]) for T in Ts]
+        errs = [pose_errors(T[keep], T_true[keep]) for T in Ts]
         for i, k in enumerate(("εt", "εr")):
             x = np.stack([e[i] for e in errs])
             sys_var, noise_var = x.mean(0).var(), x.var(0, ddof=1).mean()
             share = sys_var / (sys_var + noise_var)
-            rho = aruco.spearman(x[0], x[1])
+            rho = spearman(x[0], x[1])
             print(f"| {name} | {k} | {share:.2f} | {rho:.3f} |")
         print(f"({name}: {int(keep.sum())} of {len(q)} poses valid in every draw)")
 

@@ -5,7 +5,8 @@
 
 The alternatives are what a user would otherwise write:
 - "mujoco-c": a Python loop over ``mujoco.mj_kinematics`` (FK) and, for IK, the same
-  Levenberg-Marquardt iteration in numpy with ``mj_jacSite`` for the Jacobian;
+  Levenberg-Marquardt iteration in numpy with ``mj_jacSite`` for the Jacobian
+  (``squeeze_jax.testing.mujoco_ik_loop``);
 - "mjx": ``jax.vmap`` of ``mjx.kinematics`` (FK) and the same LM iteration with the MJX
   FK and its autodiff Jacobian (IK), jitted.
 All three run the same number of IK iterations from the MoveIt home pose to targets drawn
@@ -25,22 +26,10 @@ import mujoco
 import numpy as np
 
 import squeeze_jax as sj
+from squeeze_jax.core import se3
+from squeeze_jax.robot.kinematics import pose_residual
 from squeeze_jax.robot.scene import import_mjx
-
-IK_ITERS = 30
-
-
-def _time(fn, reps: int, budget_s: float = 5.0) -> float:
-    """Median seconds per call of ``fn()`` over up to ``reps`` calls within ``budget_s``."""
-    ts = []
-    start = time.perf_counter()
-    for _ in range(reps):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-        if time.perf_counter() - start > budget_s:
-            break
-    return float(np.median(ts))
+from squeeze_jax.testing import IK_ITERS, median_seconds, mujoco_ik_loop
 
 
 def _block(x):
@@ -61,51 +50,6 @@ def mujoco_fk_loop(m, d, site, qs):
     return out
 
 
-def _log_so3_np(R):
-    c = np.clip((np.trace(R) - 1) / 2, -1, 1)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
-    s = np.linalg.norm(w)
-    th = np.arctan2(s, c)
-    if s < 1e-9:
-        return w
-    if th > np.pi - 1e-4:  # near pi: axis from the symmetric part
-        A = (R + R.T) / 2 - c * np.eye(3)
-        k = np.argmax(np.diag(A))
-        axis = A[k] / np.linalg.norm(A[k])
-        return th * axis * (np.sign(axis @ w) or 1.0)
-    return w * th / s
-
-
-def mujoco_ik_loop(m, d, site, q0, targets, lo, hi, rot_weight=0.1, lam0=1e-2):
-    """The same LM as ``sj.ik`` written with MuJoCo C calls and numpy, one target at a time."""
-    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-    w = np.r_[np.ones(3), np.full(3, rot_weight)]
-    out = np.empty((len(targets), 6))
-
-    def residual(q, T):
-        d.qpos[:] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        R = d.site_xmat[site].reshape(3, 3)
-        e = np.r_[T[:3, 3] - d.site_xpos[site], rot_weight * _log_so3_np(T[:3, :3] @ R.T)]
-        mujoco.mj_jacSite(m, d, jp, jr, site)
-        return e @ e, e, np.vstack([jp, jr]) * w[:, None]
-
-    for i, T in enumerate(targets):
-        q, lam = q0.copy(), lam0
-        cost, e, J = residual(q, T)
-        for _ in range(IK_ITERS):
-            dq = np.linalg.solve(J.T @ J + lam * np.eye(6), J.T @ e)
-            q_new = np.clip(q + dq, lo, hi)
-            c_new, e_new, J_new = residual(q_new, T)
-            if c_new < cost:
-                q, cost, e, J, lam = q_new, c_new, e_new, J_new, max(lam * 0.3, 1e-9)
-            else:
-                lam = min(lam * 5.0, 1e6)
-        out[i] = q
-    return out
-
-
 # ----------------------------------------------------------------------------- MJX
 
 
@@ -117,14 +61,14 @@ def make_mjx_fns(scene):
     def fk1(q):
         d = mjx.make_data(mx).replace(qpos=q)
         d = mjx.kinematics(mx, d)
-        return sj.se3._make(d.site_xmat[site].reshape(3, 3), d.site_xpos[site])
+        return se3.make_unchecked(d.site_xmat[site].reshape(3, 3), d.site_xpos[site])
 
     fk = jax.jit(jax.vmap(fk1))
 
     def ik1(q0, T):
         def res(q):
             Tq = fk1(q)
-            e, _, _ = sj.kinematics.pose_residual(Tq, T, 0.1)
+            e, _, _ = pose_residual(Tq, T, 0.1)
             return e
 
         def body(_, c):
@@ -187,9 +131,9 @@ def main():
         _block(ours_fk(qj))
         _block(mjx_fk(qj))
         compile_s = time.perf_counter() - t0
-        t_ours = _time(lambda: _block(ours_fk(qj)), reps * 5)
-        t_mjx = _time(lambda: _block(mjx_fk(qj)), reps)
-        t_c = _time(lambda: mujoco_fk_loop(m, d, site, q), reps)
+        t_ours = median_seconds(lambda: _block(ours_fk(qj)), reps * 5)
+        t_mjx = median_seconds(lambda: _block(mjx_fk(qj)), reps)
+        t_c = median_seconds(lambda: mujoco_fk_loop(m, d, site, q), reps)
         print(
             f"{n:>6} | {n / t_ours:>12,.0f} {n / t_mjx:>12,.0f} {n / t_c:>12,.0f} | "
             f"{t_mjx / t_ours:>8.1f}x {t_c / t_ours:>7.1f}x   "
@@ -204,20 +148,22 @@ def main():
         T = np.asarray(sj.se3.from_pose6(jnp.asarray(p, jnp.float32)), np.float64)
         Tj = jnp.asarray(T, jnp.float32)
         _block(ours_ik(Tj))
-        t_ours = _time(lambda: _block(ours_ik(Tj)), reps)
+        t_ours = median_seconds(lambda: _block(ours_ik(Tj)), reps)
         nm = min(n, 64)  # MJX IK is timed on up to 64 targets and scaled per solve
         if args.no_mjx_ik:
             t_mjx = float("nan")
         else:
             _block(mjx_ik(scene.q_home, Tj[:nm]))
             t_mjx = (
-                _time(lambda: _block(mjx_ik(scene.q_home, Tj[:nm])), max(1, reps // 4), budget_s=3)
+                median_seconds(
+                    lambda: _block(mjx_ik(scene.q_home, Tj[:nm])), max(1, reps // 4), budget_s=3
+                )
                 * n
                 / nm
             )
         nc = min(n, 256)  # the C loop is timed on up to 256 targets and scaled per solve
         t_c = (
-            _time(
+            median_seconds(
                 lambda: mujoco_ik_loop(m, d, site, np.asarray(sj.Q_HOME), T[:nc], lo, hi),
                 max(1, reps // 4),
                 budget_s=5,

@@ -11,22 +11,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 import squeeze_jax as sj
-
-
-def mujoco_fk(scene, qs):
-    m, d = scene.mj_model, mujoco.MjData(scene.mj_model)
-    out = np.tile(np.eye(4), (len(qs), 1, 1))
-    for i, q in enumerate(qs):
-        d.qpos[:] = q
-        mujoco.mj_kinematics(m, d)
-        out[i, :3, :3] = d.site("tool_frame").xmat.reshape(3, 3)
-        out[i, :3, 3] = d.site("tool_frame").xpos
-    return out
+from squeeze_jax.testing import mujoco_fk, random_joints
 
 
 def angle(Ra, Rb):
@@ -36,11 +25,10 @@ def angle(Ra, Rb):
 
 def main():
     scene = sj.load_scene()
-    rng = np.random.default_rng(1234)
-    qs = rng.uniform(np.asarray(scene.q_low), np.asarray(scene.q_high), size=(1000, 6))
+    qs = random_joints(scene, 1000, seed=1234)
     q32 = jnp.asarray(qs, jnp.float32)
     T = np.asarray(jax.jit(lambda q: sj.fk(scene, q))(q32), np.float64)
-    ref = mujoco_fk(scene, qs)
+    ref = mujoco_fk(scene.mj_model, qs)
     dt = np.abs(T[:, :3, 3] - ref[:, :3, 3]).max()
     print(
         f"FK vs mj_kinematics (1000 random in-limit q): max |dt| = {dt:.2e} m, "
@@ -51,7 +39,7 @@ def main():
 
     T_t = sj.se3.from_pose6(sj.sample_pose6(jax.random.PRNGKey(7), (1000,)))
     q, ok = jax.jit(lambda T: sj.ik(scene, scene.q_home, T))(T_t)
-    T_ik = mujoco_fk(scene, np.asarray(q, np.float64))
+    T_ik = mujoco_fk(scene.mj_model, np.asarray(q, np.float64))
     et = np.linalg.norm(T_ik[:, :3, 3] - np.asarray(T_t[:, :3, 3]), axis=-1)
     er = angle(np.asarray(T_t[:, :3, :3], np.float64), T_ik[:, :3, :3])
     reached = (et < 1e-4) & (er < np.deg2rad(0.05))

@@ -25,18 +25,7 @@ from squeeze_jax.rl.env import EnvConfig, make_env
 from squeeze_jax.robot import kinematics
 from squeeze_jax.robot.cell import load_cell, shipped_cells
 from squeeze_jax.robot.sampling import sample_pose6
-
-
-def _time(fn, reps: int = 20, budget_s: float = 5.0) -> float:
-    """Median seconds per call over up to ``reps`` calls within ``budget_s``."""
-    ts, start = [], time.perf_counter()
-    for _ in range(reps):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-        if time.perf_counter() - start > budget_s:
-            break
-    return float(np.median(ts))
+from squeeze_jax.testing import median_seconds
 
 
 def _compiled(fn, *args):
@@ -86,7 +75,7 @@ def bench_cell(name: str, path, batches, env_step: bool) -> list[tuple]:
                     acts = jax.random.randint(jax.random.PRNGKey(2), (n,), 0, 13)
                     f, args = jax.jit(jax.vmap(env.step)), (keys, state, acts)
                 compile_s[backend] = _compiled(f, *args)
-                times[backend] = _time(lambda f=f, args=args: f(*args))
+                times[backend] = median_seconds(lambda f=f, args=args: f(*args))
             rows.append((name, n, what, times, compile_s))
             t = times
             print(

@@ -9,7 +9,7 @@ else), runs cv2.aruco + IPPE_SQUARE on each frame, and estimates the same poses 
 jitted ``marker`` surrogate: medians, IQRs, Spearman rank correlation of the per-pose
 end-effector errors, corner statistics, and a scatter plot (``marker_render_vs_surrogate.png``).
 
-``speed`` times 100 frames (RGB + depth) with ``squeeze_jax.render.Renderer`` and, side by
+``speed`` times 100 frames (RGB + depth) with ``perception.render.Renderer`` and, side by
 side, with the stock ``mujoco.Renderer`` at its defaults (shadows and reflections on), the
 renderer a user would otherwise reach for; it prints the ratio, and the time of the whole
 estimate (render + noise + detection + PnP) per frame.
@@ -30,19 +30,21 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import squeeze_jax as sj  # noqa: E402
-from squeeze_jax.perception import aruco, render
+from squeeze_jax import estimators  # noqa: E402
+from squeeze_jax.core import io  # noqa: E402
+from squeeze_jax.core.stats import spearman  # noqa: E402
+from squeeze_jax.evaluation import surrogate_study  # noqa: E402
+from squeeze_jax.perception import aruco, render  # noqa: E402
 
 
 def compare(args) -> None:
     scene = sj.load_scene()
     t0 = time.perf_counter()
-    from squeeze_jax.estimators import families as estimators
-
     params = estimators.PAPER_LEVEL_MARKER if args.paper_level else {}
     if params:
         print(f"surrogate with PAPER_LEVEL_MARKER {params}")
     est = estimators.make("marker", **params)
-    c = aruco.compare_surrogate(scene, args.poses, estimator=est, draws=args.draws)
+    c = surrogate_study.compare_surrogate(scene, args.poses, estimator=est, draws=args.draws)
     b = c["both"]
     print(
         f"{c['n']} initial poses (key PRNGKey(3000017)); valid: render "
@@ -71,19 +73,15 @@ def compare(args) -> None:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        aruco.plot_comparison(c, out / "marker_render_vs_surrogate.png")
+        surrogate_study.plot_comparison(c, out / "marker_render_vs_surrogate.png")
         summary = {k: v for k, v in c.items() if not isinstance(v, np.ndarray)}
         summary["corner_bias_render_px"] = np.asarray(c["corner_bias_render_px"]).tolist()
-        tmp = out / ".marker_render_vs_surrogate.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=2))
-        os.replace(tmp, out / "marker_render_vs_surrogate.json")
+        io.write_text(out / "marker_render_vs_surrogate.json", json.dumps(summary, indent=2))
         print(f"wrote {out / 'marker_render_vs_surrogate.png'} and .json")
 
 
 def repeatability(args) -> None:
     """How much of each pipeline's per-pose error repeats when only the noise changes."""
-    from squeeze_jax.estimators import families as estimators
-
     scene = sj.load_scene()
     s = sj.sample_initial(scene, jax.random.PRNGKey(4_000_037), args.poses)
     ok = np.asarray(s.ok)
@@ -101,16 +99,16 @@ def repeatability(args) -> None:
     print("|---|---|---|---|")
     means = {}
     for name, Ts in runs.items():
-        errs = [aruco.pose_errors(T, T_true) for T in Ts]
+        errs = [surrogate_study.pose_errors(T, T_true) for T in Ts]
         for i, k in enumerate(("εt", "εr")):
             x = np.stack([e[i] for e in errs])
             sys_var, noise_var = x.mean(0).var(), x.var(0, ddof=1).mean()
             means[name, k] = x.mean(0)
             share = sys_var / (sys_var + noise_var)
-            rho = aruco.spearman(x[0], x[1])
+            rho = spearman(x[0], x[1])
             print(f"| {name} | {k} | {share:.2f} | {rho:.3f} |")
     for k in ("εt", "εr"):
-        rho = aruco.spearman(means["rendered", k], means["surrogate", k])
+        rho = spearman(means["rendered", k], means["surrogate", k])
         print(f"{k}: Spearman ρ of the per-pose means, rendered vs surrogate: {rho:.3f}")
 
 
@@ -154,7 +152,7 @@ def speed(args) -> None:
     print("| renderer | s per 100 frames | frames/s |")
     print("|---|---|---|")
     print(
-        f"| squeeze_jax.render.Renderer (no shadows/reflections, 4x MSAA) | "
+        f"| squeeze_jax.perception.render.Renderer (no shadows/reflections, 4x MSAA) | "
         f"{ours / n * 100:.2f} | {n / ours:.1f} |"
     )
     print(

@@ -16,11 +16,8 @@ usage: python benchmarks/rgbd_refine.py [n] [sigmas] [refine kwargs]
 import json
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import jax  # noqa: E402
+import jax
 import numpy as np
 from scipy.spatial.transform import Rotation
 

@@ -14,9 +14,7 @@ contacts and the keypoints' projection (``cv2.projectPoints``), the keypoint mea
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import cv2
 import jax
@@ -25,12 +23,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import squeeze_jax as sj
-from squeeze_jax.estimators import families as estimators
+from squeeze_jax import estimators
 from squeeze_jax.rl import sac
 from squeeze_jax.rl.env import EnvConfig, make_env
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from kinematics import IK_ITERS, mujoco_ik_loop  # noqa: E402
+from squeeze_jax.testing import IK_ITERS, mujoco_ik_loop
 
 
 class ReferenceKeypointEnv:

@@ -3,7 +3,7 @@
     python examples/bootstrap_coverage.py            # 200 recordings, about 12 min on 2 cores
 
 Each recording has 20 poses with 0.5 mm / 0.05 deg noise on the target poses
-(``tests/test_recorded.py``'s ``_simulated``, seeds 1000..1199). For each one,
+(``squeeze_jax.testing.simulated_recording``, seeds 1000..1199). For each one,
 ``calibrate_recording`` runs (all solvers, consensus, 200 bootstrap resamples), and the
 script counts how often the true camera position lies inside the interval, per axis.
 """
@@ -12,21 +12,17 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-from test_recorded import _simulated  # noqa: E402
-
 from squeeze_jax.recorded.calibrate import calibrate_recording
+from squeeze_jax.testing import simulated_recording
 
 
 def main(n: int = 200) -> None:
     t0, cover, drops = time.time(), [], 0
     for r in range(n):
-        T_R_E, T_C_M, T_R_C, _ = _simulated(np.random.default_rng(1000 + r))
+        T_R_E, T_C_M, T_R_C, _ = simulated_recording(np.random.default_rng(1000 + r))
         c = calibrate_recording(T_R_E, T_C_M, bootstrap=200, seed=r)
         drops += len(c.dropped)
         lo, hi = np.array(c.intervals["t_m"]).T

@@ -54,7 +54,7 @@ def main(argv=None) -> int:
         ap.error("--kills: without --faults (injected faults are counted per cell)")
 
     import squeeze_jax as sj
-    from squeeze_jax.deployment import loop as deployment
+    from squeeze_jax import deployment
 
     policy = sj.load_policy(args.model)
     scene = sj.make_env(policy.config.env).scene
@@ -134,7 +134,7 @@ def _kill_and_resume(policy, scene, starts, ref, T_C_R_ref, at, args) -> dict:
     counted together) and resumed each time with a new cell; how it differs from the
     session ``ref`` and its calibration ``T_C_R_ref``."""
     import squeeze_jax as sj
-    from squeeze_jax.deployment import loop as deployment
+    from squeeze_jax import deployment
 
     path = Path(tempfile.mkdtemp(prefix="deploy_killed_"))
     joints = None if args.restart_home else path / "arm_joints.npy"

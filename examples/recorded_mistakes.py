@@ -18,17 +18,11 @@ the recording's own answer, and the gate's verdict with the cause it names
 from __future__ import annotations
 
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-import test_recorded as tr  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
 
 from squeeze_jax.recorded import ManifestError, from_folder
 from squeeze_jax.recorded.calibrate import (
@@ -37,14 +31,7 @@ from squeeze_jax.recorded.calibrate import (
     calibrate_recording,
     measure,
 )
-
-
-def _written_scalar_first(T):
-    """What a reader of [qx, qy, qz, qw] makes of quaternions written [qw, qx, qy, qz]."""
-    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
-    out = T.copy()
-    out[:, :3, :3] = Rotation.from_quat(np.roll(q, 1, axis=1)).as_matrix()
-    return out
+from squeeze_jax.testing import rebuild_recording, written_scalar_first
 
 
 def _row(name, cal, ref, verdict):
@@ -72,7 +59,7 @@ def _gate(fn, name, ref):
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "pristine").mkdir()
-        pristine = tr.rebuild_recording(Path(tmp) / "pristine")
+        pristine = rebuild_recording(Path(tmp) / "pristine")
         m = from_folder(pristine)
         meas = measure(m)
         print(
@@ -91,7 +78,7 @@ def main() -> None:
             sources={"robot": "q", "target": "image"},
         )
         for name, T, setup in [
-            ("quaternions scalar-first", _written_scalar_first(meas.T_R_E), "eye_to_hand"),
+            ("quaternions scalar-first", written_scalar_first(meas.T_R_E), "eye_to_hand"),
             ("robot poses inverted", np.linalg.inv(meas.T_R_E), "eye_to_hand"),
             ("setup eye_in_hand", meas.T_R_E, "eye_in_hand"),
         ]:

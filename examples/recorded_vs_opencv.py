@@ -8,29 +8,25 @@ as full images, the board is detected in each (15 of 16 images), and every AX=XB
 method. Printed: how far our camera pose is from OpenCV's (translation, rotation), in
 float32 (JAX's default) and float64. Tsai twice: on every pose pair (our default) and on
 the pairs OpenCV's Tsai keeps (``pair_angles=sj.OPENCV_TSAI_PAIR_ANGLES``, both motions
-turning by 17.25-116.42 deg; OpenCV >= 4.10). ``tests/test_recorded.py`` asserts the same.
+turning by 17.25-116.42 deg; OpenCV >= 4.10). ``tests/recorded/test_recorded.py`` asserts the same.
 """
 
 from __future__ import annotations
 
-import sys
 import tempfile
 from pathlib import Path
 
 import jax
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-import test_recorded as tr  # noqa: E402
-
-import squeeze_jax as sj  # noqa: E402
+import squeeze_jax as sj
 from squeeze_jax.recorded import detect, from_folder
+from squeeze_jax.testing import OPENCV_HAND_EYE, distance_to_opencv, rebuild_recording
 
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        m = from_folder(tr.rebuild_recording(Path(tmp)))
+        m = from_folder(rebuild_recording(Path(tmp)))
         dets = [detect(s.image, m.target, m.K, m.dist) for s in m.samples]
     T_R_E = np.array([s.T_R_E for s, d in zip(m.samples, dets) if d.ok])
     T_C_M = np.array([d.T_C_M for d in dets if d.ok])
@@ -38,12 +34,12 @@ def main() -> None:
     print(f"{'dtype':8s} {'method':11s} {'pairs':13s} {'dt (mm)':>10s} {'dr (deg)':>10s}")
     for x64 in (False, True):
         with jax.enable_x64(x64):
-            for method in tr.OPENCV:
+            for method in OPENCV_HAND_EYE:
                 selections = [None]
                 if method == "tsai":
                     selections.append(sj.OPENCV_TSAI_PAIR_ANGLES)
                 for pa in selections:
-                    dt, dr = tr._opencv_pair(T_R_E, T_C_M, method, pair_angles=pa)
+                    dt, dr = distance_to_opencv(T_R_E, T_C_M, method, pair_angles=pa)
                     print(
                         f"{'float64' if x64 else 'float32':8s} {method:11s} "
                         f"{'OpenCV pairs' if pa else 'every pair':13s} "

@@ -34,7 +34,7 @@ def make_planner(env, sur, fail_cost: float = 0.05):
     """``act(obs, key, state, env_key)``: greedy descent on the surrogate's predicted εt."""
     from squeeze_jax.calibration.single import calibrate_unchecked
     from squeeze_jax.core import se3
-    from squeeze_jax.estimators.families import se3_perturb
+    from squeeze_jax.estimators import se3_perturb
     from squeeze_jax.evaluation import rollouts as E
     from squeeze_jax.geometry.metrics import pose_error_unchecked
 
@@ -65,8 +65,8 @@ def main(argv=None) -> int:
 
     import squeeze_jax as sj
     from squeeze_jax.distill import model as M
-    from squeeze_jax.evaluation import report as R
     from squeeze_jax.evaluation import rollouts as E
+    from squeeze_jax.evaluation import tables as R
 
     policy = sj.load_policy(args.model)
     cfg = policy.config.env

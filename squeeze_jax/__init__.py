@@ -8,24 +8,31 @@ pure and works under ``jax.jit`` and ``jax.vmap``::
     scene = sj.load_scene()
     T_R_E = sj.fk(scene, scene.q_home)
     T_C_R = sj.calibrate(scene.T_C_R @ T_R_E, T_R_E)
+
+The package is a stack of layers, one folder each, every one importing only the ones
+below it (docs/architecture.md): ``core`` → ``robot`` → ``geometry`` → ``estimators`` →
+``perception`` → ``rl`` → ``distill`` → ``calibration`` → ``evaluation`` → ``recorded`` →
+``deployment`` → ``cli``. Importing the package imports every layer, so every estimator
+and image estimator registers its name. This facade names what a user reaches for.
 """
 
-from squeeze_jax import distill, perception
-from squeeze_jax.calibration import handeye
-from squeeze_jax.calibration.handeye import OPENCV_TSAI_PAIR_ANGLES, calibrate_multi, hand_eye
+# The layers (importing them registers every built-in estimator name).
+from squeeze_jax import core, robot, geometry, estimators, perception, rl, distill  # isort: skip
+from squeeze_jax import calibration, evaluation, recorded, deployment  # isort: skip
+
+# Modules a user reaches as ``sj.<module>`` (se3, stats, sac, sharding, camera, cell,
+# kinematics, sampling, validity), and the functions and types of each layer.
+from squeeze_jax.calibration import OPENCV_TSAI_PAIR_ANGLES, calibrate_multi, hand_eye
 from squeeze_jax.calibration.single import calibrate
-from squeeze_jax.core import se3, sharding, stats
+from squeeze_jax.core import se3, stats
 from squeeze_jax.core.stats import add_auc, summary
-from squeeze_jax.deployment import loop as deployment
-from squeeze_jax.deployment.loop import deploy
-from squeeze_jax.estimators import families as estimators
-from squeeze_jax.evaluation import rollouts as evaluation
-from squeeze_jax.geometry import solvers
+from squeeze_jax.core.version import __version__ as __version__
+from squeeze_jax.deployment import deploy
 from squeeze_jax.geometry.metrics import add, pose_error
-from squeeze_jax.rl import sac, training
+from squeeze_jax.rl import sac, sharding
 from squeeze_jax.rl.env import Env, EnvConfig, EnvState, make_env
+from squeeze_jax.rl.policy import Policy, load_policy
 from squeeze_jax.rl.reward import log_ratio_reward, reward
-from squeeze_jax.rl.training import Policy, load_policy
 from squeeze_jax.robot import camera, cell, kinematics, sampling, validity
 from squeeze_jax.robot.cell import Cell, CellError, load_cell
 from squeeze_jax.robot.kinematics import IKResult, fk, fk_marker, fk_mjx, ik, jacobian
@@ -33,26 +40,30 @@ from squeeze_jax.robot.sampling import PAPER_RANGES, PoseRanges, sample_initial,
 from squeeze_jax.robot.scene import JOINT_NAMES, Q_HOME, Scene, load_scene
 from squeeze_jax.robot.validity import Validity
 
-__version__ = "0.1.0"
-
 __all__ = [
-    "camera",
-    "cell",
-    "deployment",
-    "distill",
+    # layers
+    "core",
+    "robot",
+    "geometry",
     "estimators",
-    "evaluation",
-    "handeye",
     "perception",
+    "rl",
+    "distill",
+    "calibration",
+    "evaluation",
+    "recorded",
+    "deployment",
+    # modules
+    "se3",
+    "stats",
     "sac",
     "sharding",
-    "solvers",
-    "stats",
-    "training",
+    "camera",
+    "cell",
     "kinematics",
     "sampling",
-    "se3",
     "validity",
+    # robot
     "Scene",
     "load_scene",
     "load_cell",
@@ -71,21 +82,24 @@ __all__ = [
     "PAPER_RANGES",
     "sample_pose6",
     "sample_initial",
+    # metrics, reward, statistics
     "add",
     "pose_error",
     "reward",
     "log_ratio_reward",
-    "calibrate",
-    "calibrate_multi",
-    "deploy",
     "summary",
     "add_auc",
+    # calibration
+    "calibrate",
+    "calibrate_multi",
     "hand_eye",
     "OPENCV_TSAI_PAIR_ANGLES",
+    # the environment and agents
     "Env",
     "EnvConfig",
     "EnvState",
     "make_env",
     "Policy",
     "load_policy",
+    "deploy",
 ]

@@ -18,11 +18,11 @@ if not FULL and "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS",
     ).strip()
 
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 import squeeze_jax as sj  # noqa: E402
+from squeeze_jax.testing import random_joints  # noqa: E402
 
 # One persistent XLA compilation cache for the whole run: a function that several test
 # files (or both pytest-xdist workers, or a CLI test's subprocess) compile with the same
@@ -43,8 +43,7 @@ def scene() -> sj.Scene:
 @pytest.fixture(scope="session")
 def random_q(scene):
     """1000 random in-limit configurations (float64 numpy, seeded)."""
-    rng = np.random.default_rng(1234)
-    return rng.uniform(np.asarray(scene.q_low), np.asarray(scene.q_high), size=(1000, 6))
+    return random_joints(scene, 1000, seed=1234)
 
 
 @pytest.fixture(scope="session")

@@ -23,8 +23,7 @@ import numpy as np
 import pytest
 
 import squeeze_jax as sj
-from squeeze_jax.distill import collect as C
-from squeeze_jax.estimators import families as estimators
+from squeeze_jax import estimators
 from squeeze_jax.perception import image_estimators as IE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,8 +52,8 @@ def payload(tmp_path, monkeypatch):
         "raise RuntimeError('payload imported')\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path / "pkgs"))
-    monkeypatch.setattr(IE, "_REGISTERED", {}, raising=False)
-    monkeypatch.setattr(C, "_IMPORTED", set(), raising=False)
+    monkeypatch.setattr(IE, "_REGISTRY", IE._new_registry())
+    monkeypatch.setattr(IE, "_IMPORTED", set())
     yield ran
     sys.modules.pop("evilpkg.payload", None)
     sys.modules.pop("evilpkg", None)
@@ -161,21 +160,21 @@ def test_importing_is_the_callers_explicit_act(tmp_path, monkeypatch):
         "def estimate(frame, scene):\n    return np.eye(4), False\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path / "pkgs"))
-    monkeypatch.setattr(IE, "_REGISTERED", {}, raising=False)
-    monkeypatch.setattr(C, "_IMPORTED", set(), raising=False)
+    monkeypatch.setattr(IE, "_REGISTRY", IE._new_registry())
+    monkeypatch.setattr(IE, "_IMPORTED", set())
     spec = "mine.est:estimate"
-    with pytest.raises(C.CollectError, match="not a registered"):
-        C.resolve(spec)
+    with pytest.raises(IE.CollectError, match="not a registered"):
+        IE.resolve(spec)
     assert "mine.est" not in sys.modules
-    fn = C.import_image_estimator(spec)
-    assert C.import_image_estimator(spec) is fn and sys.modules["mine.est"].IMPORTS == [1]
-    assert C.resolve(spec) is fn and IE.image_estimator(spec) is fn
+    fn = IE.import_image_estimator(spec)
+    assert IE.import_image_estimator(spec) is fn and sys.modules["mine.est"].IMPORTS == [1]
+    assert IE.resolve(spec) is fn and IE.image_estimator(spec) is fn
     assert spec in IE.registered_image_estimators()
     est = estimators.make("rendered", image_estimator=spec)
     assert est.params.image_estimator == spec
     # Python registration: a name of the caller's choosing; built-ins are not replaced.
     IE.register_image_estimator("my_detector", fn)
-    assert C.resolve("my_detector") is fn
+    assert IE.resolve("my_detector") is fn
     with pytest.raises(ValueError, match="^name: 'marker' is a built-in"):
         IE.register_image_estimator("marker", fn)
     with pytest.raises(ValueError, match="^name: 'my_detector' is already registered"):
@@ -184,3 +183,28 @@ def test_importing_is_the_callers_explicit_act(tmp_path, monkeypatch):
         IE.register_image_estimator("other", 3)
     sys.modules.pop("mine.est", None)
     sys.modules.pop("mine", None)
+
+
+def test_rendered_and_distilled_are_registered_by_their_layers():
+    """perception registers "rendered" and distill "distilled" in the estimator registry;
+    the image-estimator registry starts with the four built-ins."""
+    from squeeze_jax.estimators import registry
+
+    assert {"distilled", "rendered"} <= set(registry.names())
+    assert IE.registered_image_estimators()[:4] == IE.IMAGE_ESTIMATORS
+    assert registry.family_of("rendered", {"image_estimator": "keypoint_cnn"}) == "keypoint"
+    assert registry.family_of("rendered", {"image_estimator": "my_own"}) == "depth"
+    sur = str(ROOT / "models/distilled/marker")
+    assert registry.family_of("distilled", {"path": sur}) == "marker"
+    est = registry.make("rendered", image_estimator="marker")
+    assert (est.name, est.params.image_estimator) == ("rendered", "marker")
+    with pytest.raises(ValueError, match=r"^params: make\('rendered', image_estimator=NAME\)"):
+        registry.make("rendered")
+    with pytest.raises(ValueError, match="^image_estimator: 'nope' is neither one of"):
+        registry.make("rendered", image_estimator="nope")
+    est = registry.make("distilled", path=sur, step_t=0.004)
+    assert (est.name, est.step_t) == ("distilled", 0.004)
+    with pytest.raises(ValueError, match="^params: distilled takes path"):
+        registry.make("distilled", path=sur, shrink=1.0)
+    with pytest.raises(ValueError, match="^path: make\\('distilled', path=DIR\\)"):
+        registry.make("distilled")

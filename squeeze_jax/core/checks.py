@@ -39,6 +39,7 @@ __all__ = [
     "check_rotation",
     "check_transform",
     "check_int",
+    "check_int_in",
     "check_real",
     "finite_p",
     "rotation_p",
@@ -223,6 +224,19 @@ def check_int(name: str, v, *, minimum: int | None = None) -> int:
         raise ValueError(f"{name}: expected an integer, got {v!r}")
     if minimum is not None and v < minimum:
         raise ValueError(f"{name}: must be >= {minimum}, got {v}")
+    return int(v)
+
+
+def check_int_in(name: str, v, lo: int | None = None, hi: int | None = None) -> int:
+    """A Python/numpy integer (not bool) in ``[lo, hi]`` (either bound may be None), as
+    ``int``; the message names the argument and the range (``"n: an integer in [1, inf],
+    got 0"``). The perception layer's image and dataset arguments use it."""
+    if isinstance(v, bool) or not isinstance(v, int | np.integer):
+        raise ValueError(f"{name}: an integer, got {v!r}")
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ValueError(
+            f"{name}: an integer in [{lo}, {hi if hi is not None else 'inf'}], got {v}"
+        )
     return int(v)
 
 

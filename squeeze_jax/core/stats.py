@@ -32,7 +32,7 @@ import numpy as np
 
 from squeeze_jax.core.checks import check_finite, check_real, check_shape, concrete_numpy
 
-__all__ = ["Summary", "summary", "add_auc", "add_threshold_curve"]
+__all__ = ["Summary", "summary", "add_auc", "add_threshold_curve", "spearman"]
 
 
 class Summary(NamedTuple):
@@ -152,3 +152,35 @@ def add_threshold_curve(add_values, thresholds):
     check_finite("thresholds", thresholds)
     thresholds = jnp.asarray(thresholds)
     return jnp.mean(add_values[..., None, :] <= thresholds[:, None], axis=-1)
+
+
+def _rank(x) -> np.ndarray:
+    x = np.asarray(x, np.float64)
+    order = np.argsort(x, kind="mergesort")
+    r = np.empty(len(x))
+    r[order] = np.arange(len(x), dtype=np.float64)
+    # Average ranks of ties.
+    xs = x[order]
+    start = 0
+    for i in range(1, len(x) + 1):
+        if i == len(x) or xs[i] != xs[start]:
+            if i - start > 1:
+                r[order[start:i]] = (start + i - 1) / 2
+            start = i
+    return r
+
+
+def spearman(a, b) -> float:
+    """Spearman's rank correlation (ties get average ranks); NaN for fewer than 3 pairs.
+
+    Host code (numpy), not jittable: the validation of distilled surrogates and the
+    rendered-versus-surrogate study use it on per-pose errors."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"spearman: two 1-D arrays of one length, got {a.shape} and {b.shape}")
+    if len(a) < 3:
+        return float("nan")
+    ra, rb = _rank(a), _rank(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = np.sqrt((ra**2).sum() * (rb**2).sum())
+    return float((ra * rb).sum() / den) if den > 0 else float("nan")

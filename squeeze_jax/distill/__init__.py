@@ -8,7 +8,8 @@ In the order the data flows:
 * ``model``: the flax mixture-density model of the estimator's pose error, its fit, and
   surrogate folders on disk (``load``).
 * ``surrogate``: the jitted ``estimate(key, scene, q)`` of a fitted model
-  (``estimators.make("distilled", path=DIR)``).
+  (``estimators.make("distilled", path=DIR)``; importing it registers the name
+  "distilled").
 * ``validate``: the surrogate against the real estimator on held-out poses and moves.
 * ``along``: samples along an agent's own trajectories, for a DAgger-style refit.
 * ``pipeline``: all of it for ``distill.py``.

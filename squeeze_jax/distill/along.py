@@ -87,7 +87,7 @@ def along_set(
 
     from squeeze_jax.distill.collect import frame_seed
     from squeeze_jax.rl.env import STOP, make_env
-    from squeeze_jax.rl.training import load_policy
+    from squeeze_jax.rl.policy import load_policy
 
     pol = load_policy(Path(policy_dir))
     env = make_env(env_config or pol.config.env)

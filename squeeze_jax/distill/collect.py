@@ -6,22 +6,33 @@ same kind of frame (``keypoint_cnn`` and ``keypoint_cnn_rgbd``: RGB-D without th
 plate) share one render per sample.
 
 An image estimator is any callable ``estimate(frame, scene) -> (T_C_E_hat (4, 4), valid)``
-on a ``render.Frame``. What it does wrong is recorded, never raised: an estimator that
-raises, returns a non-finite or wrongly shaped pose, or a rotation that is not one, gives
-that sample ``valid = False`` with a status code (``STATUS``), and the collection goes on.
-Two optional attributes say how to render for it: ``needs_depth`` (default True) and
-``needs_marker`` (default False; the registered ``marker`` estimator sets it).
+on a ``render.Frame``, named as ``perception.image_estimators.resolve`` takes it. What it
+does wrong is recorded, never raised: an estimator that raises, returns a non-finite or
+wrongly shaped pose, or a rotation that is not one, gives that sample ``valid = False``
+with a status code (``STATUS``, ``image_estimators.run_estimator``), and the collection
+goes on. Two optional attributes say how to render for it: ``needs_depth`` (default True)
+and ``needs_marker`` (default False; the registered ``marker`` estimator sets it).
 """
 
 from __future__ import annotations
 
-import importlib
-import multiprocessing as mp
+import contextlib
 import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
+from squeeze_jax.core import io
+from squeeze_jax.perception.image_estimators import (
+    IMAGE_ESTIMATORS,
+    STATUS,
+    CollectError,
+    import_image_estimator,
+    imported_image_estimators,
+    resolve,
+    run_estimator,
+)
 
 __all__ = [
     "STATUS",
@@ -35,16 +46,8 @@ __all__ = [
     "load_samples",
 ]
 
-# Status of one sample: why it is invalid (0: valid).
-STATUS = {
-    0: "valid",
-    1: "estimator: invalid",
-    2: "estimator raised",
-    3: "non-finite pose",
-    4: "wrong output (shape or type)",
-    5: "not a rigid transform",
-    6: "no renderer",
-}
+# STATUS, CollectError, resolve and import_image_estimator are perception's
+# (image_estimators), named here too as the collector's vocabulary.
 _SHARD_FORMAT = 1
 # Collection stops when the first STOP_INVALID frames of a split are all invalid for an
 # estimator. An estimator valid on a fraction p of the poses passes with probability
@@ -55,96 +58,7 @@ _SHARD_FORMAT = 1
 STOP_INVALID = 200
 
 
-class CollectError(ValueError):
-    """A bad estimator spec, a bad sample set or a shard folder made for other samples."""
-
-
 # --------------------------------------------------------------------------- estimators
-
-
-def _not_registered(spec: str) -> str:
-    return (
-        f"{spec!r} is not a registered image estimator; names in files never import code. "
-        f"To use your own estimator, pass --image-estimator {spec} (eval.py, train.py, "
-        "distill.py) or register it in Python "
-        "(sj.perception.image_estimators.register_image_estimator)"
-    )
-
-
-def resolve(spec):
-    """The image estimator named by ``spec``: a callable (returned as is) or a name
-    registered in this process (``image_estimators.registered_image_estimators()``: the
-    four built-ins, ``register_image_estimator``, or a ``module:function`` that
-    ``import_image_estimator`` imported). Never imports anything: ``spec`` may come from a
-    file (a run's or a surrogate's ``config.json``)."""
-    if callable(spec):
-        return spec
-    if not isinstance(spec, str) or not spec:
-        raise CollectError(f"image estimator: a name or 'module:function', got {spec!r}")
-    from squeeze_jax.perception import image_estimators as IE
-
-    if IE.is_registered(spec):
-        return IE.image_estimator(spec)
-    if ":" in spec:
-        raise CollectError(f"image estimator: {_not_registered(spec)}")
-    raise CollectError(
-        f"image estimator: {spec!r} is neither one of {IE.registered_image_estimators()} "
-        "nor 'module:function'"
-    )
-
-
-def _split_spec(spec) -> tuple[str, str]:
-    """(module, attribute path) of ``"module:function"``; both dotted Python names."""
-    if not isinstance(spec, str) or ":" not in spec:
-        raise CollectError(f"image estimator: a name or 'module:function', got {spec!r}")
-    mod_name, attr = spec.split(":", 1)
-    for what, name in (("module", mod_name), ("function", attr)):
-        if not name:
-            raise CollectError(f"image estimator {spec!r}: the {what} name is empty")
-        if not all(part.isidentifier() for part in name.split(".")):
-            raise CollectError(
-                f"image estimator {spec!r}: {name!r} is not a dotted {what} name"
-                + (" (relative imports are refused)" if name.startswith(".") else "")
-            )
-    return mod_name, attr
-
-
-def import_image_estimator(spec):
-    """Import the image estimator ``"module:function"`` (``function`` may be an attribute
-    path) and register it under ``spec`` for this process, so that ``resolve`` and
-    ``estimators.make("rendered", image_estimator=spec)`` find it; a registered name is
-    returned as ``resolve`` gives it. The explicit act of a caller: the CLIs call it for
-    their own ``--image-estimator`` argument, never for a name read from a file. Whatever
-    the import does wrong (no such module, a syntax error, an exception the module raises,
-    a missing or non-callable attribute) is a ``CollectError`` naming ``spec`` and the
-    cause."""
-    from squeeze_jax.perception import image_estimators as IE
-
-    if IE.is_registered(spec) or callable(spec):
-        return resolve(spec)
-    if isinstance(spec, str) and ":" not in spec:
-        return resolve(spec)  # the "neither one of" error
-    mod_name, attr = _split_spec(spec)
-    try:
-        obj = importlib.import_module(mod_name)
-    except (Exception, SystemExit) as e:  # noqa: BLE001 - any failure of user code on import
-        what = "cannot import" if isinstance(e, ImportError) else "importing raised"
-        raise CollectError(
-            f"image estimator {spec!r}: {what} {mod_name!r}: {type(e).__name__}: {e}"
-        ) from e
-    for part in attr.split("."):
-        try:
-            obj = getattr(obj, part)
-        except Exception as e:  # noqa: BLE001 - AttributeError or a module's __getattr__
-            raise CollectError(f"image estimator {spec!r}: {mod_name} has no {attr!r}") from e
-    if not callable(obj):
-        raise CollectError(f"image estimator {spec!r}: {attr} is not callable")
-    IE.register_image_estimator(spec, obj)
-    _IMPORTED.add(spec)
-    return obj
-
-
-_IMPORTED: set = set()  # the specs import_image_estimator imported (re-imported by workers)
 
 
 def spec_name(spec) -> str:
@@ -165,39 +79,6 @@ def frame_seed(seed: int, split: int, index, draw) -> np.ndarray:
     held-out 1, moves 2): disjoint between splits, indices < 2**20 and draws < 16."""
     base = (int(seed) * 8 + int(split)) * 2**24
     return np.int64(base) + np.asarray(index, np.int64) * 16 + np.asarray(draw, np.int64)
-
-
-def _check_output(out) -> tuple[np.ndarray, bool, int]:
-    try:
-        T, valid = out
-        T = np.asarray(T, np.float64)
-        valid = bool(np.asarray(valid))
-    except Exception:  # noqa: BLE001 - any malformed return is a malformed return
-        return np.eye(4), False, 4
-    if T.shape != (4, 4):
-        return np.eye(4), False, 4
-    if not np.all(np.isfinite(T)):
-        return np.eye(4), False, 3
-    R = T[:3, :3]
-    if (
-        np.abs(R @ R.T - np.eye(3)).max() > 1e-3
-        or abs(np.linalg.det(R) - 1) > 1e-3
-        or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-6
-    ):
-        return np.eye(4), False, 5
-    if not valid:
-        return T, False, 1
-    return T, True, 0
-
-
-def run_estimator(estimator, frame, scene) -> tuple[np.ndarray, bool, int, str]:
-    """``estimator(frame, scene)`` made safe: (T_C_E_hat, valid, status, message)."""
-    try:
-        out = estimator(frame, scene)
-    except Exception as e:  # noqa: BLE001 - a failing estimator is a sample, not a crash
-        return np.eye(4), False, 2, f"{type(e).__name__}: {e}"[:200]
-    T, valid, status = _check_output(out)
-    return T, valid, status, "" if status in (0, 1) else STATUS[status]
 
 
 # --------------------------------------------------------------------------- workers
@@ -262,16 +143,6 @@ def _run_local(specs, marker, depth, noise, tasks, renderer=None):
 
 
 # --------------------------------------------------------------------------- shards
-
-
-def _save_npz_atomic(path: Path, arrays: dict) -> None:
-    import io
-
-    from squeeze_jax.rl.training import atomic_write_bytes
-
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def _shard_ok(path: Path, q, seeds, marker: bool, depth: bool) -> bool:
@@ -347,13 +218,14 @@ def collect(
     )
     if T_C_E is None:
         T_C_E = true_T_C_E(q)
-    dirs = [Path(d) / "samples" for d in out_dirs]
+    shards = [io.ShardSet(Path(d) / "samples", prefix=f"{split}_", digits=4) for d in out_dirs]
+    dirs = [Path(sh.folder) for sh in shards]
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
     tasks, done = [], 0
     for k, s in enumerate(range(0, len(q), shard_size)):
         qq, ss = q[s : s + shard_size], seeds[s : s + shard_size]
-        paths = [d / f"{split}_{k:04d}.npz" for d in dirs]
+        paths = [sh.path(k) for sh in shards]
         if all(_shard_ok(p, qq, ss, marker, depth) for p in paths):
             done += len(qq)
             continue
@@ -407,8 +279,8 @@ def collect(
         sl = slice(t["start"], t["start"] + len(t["q"]))
         check(res, msgs)
         for j, p in enumerate(t["paths"]):
-            _save_npz_atomic(
-                p,
+            shards[j].write(
+                index,
                 {
                     "format": np.int64(_SHARD_FORMAT),
                     "q": t["q"],
@@ -426,30 +298,29 @@ def collect(
         if bar is not None:
             bar.update(len(t["q"]))
 
-    from squeeze_jax.perception.image_estimators import IMAGE_ESTIMATORS
-
     specs_w = [s if isinstance(s, str) else e for s, e in zip(specs, ests)]
-    parallel = workers > 1 and len(tasks) > 1 and renderer is None
     # A spawned worker builds its estimators from their names: the built-in ones and those
     # imported by import_image_estimator (imported again there); anything registered
-    # otherwise (a Python object) is run here, in one process.
-    by_name = all(isinstance(s, str) and (s in IMAGE_ESTIMATORS or s in _IMPORTED) for s in specs)
-    if parallel and by_name:
-        ctx = mp.get_context("spawn")
-        imports = [s for s in specs if s in _IMPORTED]
-        init = (list(specs), marker, depth, *noise, None, imports)
-        with ctx.Pool(workers, _init_worker, init) as pool:
-            for out in pool.imap_unordered(_run_shard, tasks):
-                write(*out)
-    else:
-        for out in _run_local(specs_w, marker, depth, noise, tasks, renderer):
+    # otherwise (a Python object), or a given renderer, is run here, in one process.
+    imported = imported_image_estimators()
+    by_name = all(isinstance(s, str) and (s in IMAGE_ESTIMATORS or s in imported) for s in specs)
+    imports = [s for s in specs if s in imported]
+    results = io.map_tasks(
+        _run_shard,
+        tasks,
+        workers=workers if renderer is None and by_name else 1,
+        initializer=_init_worker,
+        initargs=(list(specs), marker, depth, *noise, None, imports),
+        local=lambda ts: _run_local(specs_w, marker, depth, noise, ts, renderer),
+    )
+    with contextlib.closing(results):  # a stop ends the worker processes at once
+        for out in results:
             write(*out)
     if bar is not None:
         bar.close()
     for d in dirs:
         if messages:
-            with open(d / f"{split}_messages.txt", "a") as f:
-                f.write("\n".join(messages) + "\n")
+            io.append_bytes(d / f"{split}_messages.txt", ("\n".join(messages) + "\n").encode())
     return [load_samples(Path(o), split) for o in out_dirs]
 
 

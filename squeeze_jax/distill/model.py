@@ -1,7 +1,7 @@
 """The perception error model: an estimator's error as a function of the pose (flax).
 
 An estimate ``T_C_E_hat`` is written as the true ``T_C_E`` perturbed in the camera frame,
-``R_hat = exp(δr) R``, ``t_hat = t + δt`` (``estimators._se3_perturb``), and the error
+``R_hat = exp(δr) R``, ``t_hat = t + δt`` (``estimators.se3_perturb``), and the error
 ``ξ = (δr [rad], δt [m])`` is modelled per pose ``x`` (the camera-frame pose of E and the
 joints, normalised) as a mixture density network, as perception error models of driving
 simulators are fitted to a real detector:
@@ -30,6 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import serialization
+
+from squeeze_jax.core import io
 
 __all__ = [
     "ErrorModel",
@@ -239,8 +241,6 @@ def fit(
 
 def fit_and_save(folder, train: dict, settings: dict, *, steps=None, progress=True, **kw):
     """Fit, then write ``surrogate.msgpack``, ``config.json``, ``fit_log.jsonl`` (atomic)."""
-    from squeeze_jax.rl.training import atomic_write_bytes, atomic_write_text
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -260,9 +260,9 @@ def fit_and_save(folder, train: dict, settings: dict, *, steps=None, progress=Tr
             "seconds": time.time() - t0,
         },
     }
-    atomic_write_bytes(folder / "surrogate.msgpack", serialization.to_bytes(params))
-    atomic_write_text(folder / "fit_log.jsonl", "".join(json.dumps(r) + "\n" for r in log))
-    atomic_write_text(folder / "config.json", json.dumps(cfg, indent=2) + "\n")
+    io.write_bytes(folder / "surrogate.msgpack", serialization.to_bytes(params))
+    io.write_text(folder / "fit_log.jsonl", "".join(json.dumps(r) + "\n" for r in log))
+    io.write_json(folder / "config.json", cfg)
     print(
         f"{folder}: fitted {cfg['fit']['steps']} steps in {cfg['fit']['seconds']:.0f} s, "
         f"NLL train {cfg['fit']['final_train_nll']:.3f} held-out "

@@ -14,16 +14,10 @@ import numpy as np
 
 from squeeze_jax.distill import collect as C
 from squeeze_jax.distill import plan
+from squeeze_jax.estimators import families
+from squeeze_jax.perception.image_estimators import FAMILY_OF
 
 __all__ = ["Job", "plan_jobs", "run", "FAMILY_OF", "collect_all"]
-
-# The jitted family whose action steps and agent recipe a registered estimator takes.
-FAMILY_OF = {
-    "marker": "marker",
-    "keypoint_cnn": "keypoint",
-    "keypoint_cnn_tta": "keypoint",
-    "keypoint_cnn_rgbd": "depth",
-}
 
 
 @dataclasses.dataclass
@@ -37,15 +31,11 @@ class Job:
 
     @property
     def steps(self) -> tuple[float, float]:
-        from squeeze_jax.estimators import families as estimators
-
-        _, st, sr = estimators.FAMILIES[self.family]
+        _, st, sr = families.FAMILIES[self.family]
         return float(st), float(sr)
 
 
 def plan_jobs(specs, out, family=None) -> list[Job]:
-    from squeeze_jax.estimators import families as estimators
-
     specs = list(specs)
     if len(set(specs)) != len(specs):
         raise C.CollectError(f"image estimator: listed twice in {specs}")
@@ -53,8 +43,8 @@ def plan_jobs(specs, out, family=None) -> list[Job]:
     for s in specs:
         est = C.resolve(s)
         fam = family or FAMILY_OF.get(s, "depth")
-        if fam not in estimators.FAMILIES:
-            raise C.CollectError(f"family: one of {sorted(estimators.FAMILIES)}, got {fam!r}")
+        if fam not in families.FAMILIES:
+            raise C.CollectError(f"family: one of {sorted(families.FAMILIES)}, got {fam!r}")
         name = C.spec_name(s)
         folder = Path(out) if len(specs) == 1 else Path(out) / name
         jobs.append(Job(s, name, folder, fam, *C.render_settings(est)))

@@ -13,6 +13,9 @@ systematic field alone, every estimate ``T_C_E`` perturbed by ``μ(x)``: the mea
 estimator does at a pose, a reward without the draw-to-draw noise that a learner would
 otherwise have to average out (``docs/distill.md``, "The systematic field as the training
 signal").
+
+This module registers the name "distilled" in the estimator registry
+(``estimators.registry``); its family is the one recorded in the folder's ``config.json``.
 """
 
 from __future__ import annotations
@@ -21,11 +24,13 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from squeeze_jax.distill import model as M
+from squeeze_jax.estimators import registry as estimator_registry
 from squeeze_jax.robot import kinematics
 
-__all__ = ["DistilledParams", "make_estimator", "sample_error"]
+__all__ = ["DistilledParams", "build", "family_of", "make_estimator", "sample_error"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +59,7 @@ def make_estimator(path, seed: int = 0, noise: float = 1.0, failures: float = 1.
     """The ``Estimator`` of the surrogate in folder ``path`` (``SurrogateError`` if it is
     missing or corrupt). ``seed`` is kept for the common signature; a distilled surrogate
     has one error field, its estimator's. ``noise``, ``failures``: see the module."""
-    from squeeze_jax.estimators.families import Estimator, se3_perturb
+    from squeeze_jax.estimators import Estimator, se3_perturb
 
     for name, v in (("noise", noise), ("failures", failures)):
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.0 <= float(v) <= 1.0):
@@ -79,3 +84,33 @@ def make_estimator(path, seed: int = 0, noise: float = 1.0, failures: float = 1.
         "distilled", int(seed), p, float(cfg["step_t"]), float(cfg["step_r"]), measure, solve
     )
     return est
+
+
+def build(seed: int, **params):
+    """``estimators.make("distilled", seed, path=DIR, ...)``: the surrogate in ``DIR``
+    (``make_estimator``) with its ``noise`` and ``failures`` scales, and ``step_t`` /
+    ``step_r`` (> 0) replacing the action steps of its config."""
+    path = params.pop("path", None)
+    if path is None:
+        raise ValueError("path: make('distilled', path=DIR) needs a folder written by distill.py")
+    steps = {k: params.pop(k) for k in ("step_t", "step_r") if k in params}
+    scales = {k: params.pop(k) for k in ("noise", "failures") if k in params}
+    if params:
+        raise ValueError(
+            "params: distilled takes path, step_t, step_r, noise and failures, "
+            f"not {sorted(params)}"
+        )
+    est = make_estimator(path, seed, **scales)
+    for k, v in steps.items():
+        if not (np.isfinite(float(v)) and float(v) > 0):
+            raise ValueError(f"params: {k} must be > 0, got {v}")
+    return dataclasses.replace(est, **{k: float(v) for k, v in steps.items()})
+
+
+def family_of(params: dict) -> str:
+    """The family a distilled surrogate follows: ``config.json``'s ``family`` of the folder
+    ``params["path"]`` ("depth" if it names none)."""
+    return str(M.load(params["path"]).config.get("family", "depth"))
+
+
+estimator_registry.register("distilled", build, family_of)

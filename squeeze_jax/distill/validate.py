@@ -27,11 +27,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from squeeze_jax.core import io
+from squeeze_jax.core.plotting import pyplot, save_figure
+from squeeze_jax.core.stats import spearman
 from squeeze_jax.distill import model as M
 from squeeze_jax.distill.surrogate import sample_error
 
 __all__ = [
-    "spearman",
     "ks_2samp",
     "ks_critical",
     "errors",
@@ -43,35 +45,6 @@ __all__ = [
 
 GROSS_R_DEG, GROSS_T_CM = 10.0, 5.0
 TARGETS = {"rho": 0.6, "quantile_rel": 0.2}
-
-
-def _rank(x) -> np.ndarray:
-    x = np.asarray(x, np.float64)
-    order = np.argsort(x, kind="mergesort")
-    r = np.empty(len(x))
-    r[order] = np.arange(len(x), dtype=np.float64)
-    # Average ranks of ties.
-    xs = x[order]
-    start = 0
-    for i in range(1, len(x) + 1):
-        if i == len(x) or xs[i] != xs[start]:
-            if i - start > 1:
-                r[order[start:i]] = (start + i - 1) / 2
-            start = i
-    return r
-
-
-def spearman(a, b) -> float:
-    """Spearman's rank correlation (ties get average ranks); NaN for fewer than 3 pairs."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    if a.shape != b.shape or a.ndim != 1:
-        raise ValueError(f"spearman: two 1-D arrays of one length, got {a.shape} and {b.shape}")
-    if len(a) < 3:
-        return float("nan")
-    ra, rb = _rank(a), _rank(b)
-    ra, rb = ra - ra.mean(), rb - rb.mean()
-    den = np.sqrt((ra**2).sum() * (rb**2).sum())
-    return float((ra * rb).sum() / den) if den > 0 else float("nan")
 
 
 def ks_2samp(a, b) -> float:
@@ -128,7 +101,7 @@ def errors(T_C_E, T_hat, T_C_R):
 def _draw_fn(sur: M.Surrogate):
     """The jitted (draws, poses) sampler of ``sur``, built once per surrogate."""
     if "_draw_fn" not in sur.__dict__:
-        from squeeze_jax.estimators.families import se3_perturb
+        from squeeze_jax.estimators import se3_perturb
 
         def one(k, T, qq):
             xi, ok = sample_error(sur, k, T, qq)
@@ -378,13 +351,9 @@ def to_markdown(name: str, val: dict) -> str:
 
 def plot(folder: Path, sur: M.Surrogate, data: dict, val: dict) -> None:
     """fit.png: the fit's NLL curve, and real vs surrogate hand-eye εt distributions."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from squeeze_jax.evaluation.report import save_figure
     from squeeze_jax.robot.scene import load_scene
+
+    plt = pyplot()
 
     rows = [json.loads(x) for x in (folder / "fit_log.jsonl").read_text().splitlines() if x]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -418,14 +387,12 @@ def plot(folder: Path, sur: M.Surrogate, data: dict, val: dict) -> None:
 
 
 def validate_and_save(folder, sur: M.Surrogate, data: dict, steps) -> dict:
-    from squeeze_jax.rl.training import atomic_write_text
-
     folder = Path(folder)
     val = validate(sur, data, steps)
     name = sur.config.get("name", folder.name)
-    atomic_write_text(folder / "validation.json", json.dumps(val, indent=2) + "\n")
+    io.write_json(folder / "validation.json", val)
     md = to_markdown(name, val)
-    atomic_write_text(folder / "validation.md", md)
+    io.write_text(folder / "validation.md", md)
     plot(folder, sur, data, val)
     print(md, flush=True)
     return val

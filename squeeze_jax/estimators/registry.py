@@ -14,7 +14,7 @@ Example::
 
     import squeeze_jax as sj
     from squeeze_jax.estimators import registry
-    registry.names()   # ('keypoint', 'depth', 'zero_shot', 'marker', 'distilled', 'rendered')
+    registry.names()   # ('keypoint', 'depth', 'zero_shot', 'marker', 'rendered', 'distilled')
     est = registry.make("marker", seed=0)
     registry.family_of("marker")   # 'marker'
 """
@@ -54,7 +54,18 @@ def family_of(name, params=()) -> str | None:
 
 def make(name: str, seed: int = 0, **params):
     """Build the estimator registered as ``name`` with network instance ``seed`` and the
-    builder's ``params``. An unknown name or a bad seed raises ``ValueError``."""
+    builder's ``params``. An unknown name (the message lists the registered ones) or a bad
+    seed raises ``ValueError``.
+
+    The built-in names: a family ("keypoint", "depth", "zero_shot", "marker"), whose
+    ``params`` override its physics parameters (``KeypointParams`` etc.) and ``step_t`` /
+    ``step_r`` the action step sizes; ``make("distilled", path=DIR)``, a distilled surrogate
+    of an image estimator with ``DIR`` written by ``distill.py`` (``squeeze_jax.distill``;
+    its ``noise`` and ``failures`` in [0, 1], default 1, scale the residual noise and the
+    failure and invalid probabilities); ``make("rendered", image_estimator=NAME)``, a real
+    image estimator on rendered images, ``NAME`` registered in this process
+    (``perception.image_estimators``: a name from a file never imports code).
+    """
     if name not in _ESTIMATORS:
         raise ValueError(f"name: unknown estimator {name!r}; choose from {sorted(names())}")
     if not isinstance(seed, int | np.integer) or seed < 0:

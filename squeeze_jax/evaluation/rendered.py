@@ -1,12 +1,17 @@
-"""Episodes whose every estimate comes from a rendered image (host loop, not jittable)."""
+"""Rendered rollouts: episodes whose every estimate comes from a rendered image (a host
+loop, not jittable), with optional MP4 videos of the episodes."""
 
 from __future__ import annotations
 
 import cv2
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from squeeze_jax.calibration.single import calibrate_unchecked
+from squeeze_jax.evaluation.rollouts import ACTION_NAMES, Rollout
 from squeeze_jax.perception.render import ARUCO_ID, ImageDetection, RenderError
+from squeeze_jax.rl.env import STOP
 
 __all__ = ["rollout"]
 
@@ -95,13 +100,6 @@ def rollout(
     it beats the current pose, keeping the image it scored (``evaluation.make_oracle`` on
     rendered images; 12 renders per step, so slow).
     """
-    import jax.numpy as jnp
-
-    from squeeze_jax.calibration.single import calibrate_unchecked
-    from squeeze_jax.evaluation.report import ACTION_NAMES
-    from squeeze_jax.evaluation.rollouts import Rollout
-    from squeeze_jax.rl.env import STOP
-
     if estimator.scene is not env.scene:
         raise ValueError("estimator: built for another scene than env.scene")
     scene = env.scene

@@ -17,7 +17,8 @@ import jax.numpy as jnp
 
 from squeeze_jax.calibration.single import calibrate_unchecked
 from squeeze_jax.core import se3
-from squeeze_jax.estimators.families import family_of
+from squeeze_jax.estimators.marker import T_M_ARUCO, MarkerParams, marker_corners
+from squeeze_jax.estimators.registry import family_of
 from squeeze_jax.geometry.metrics import add_unchecked, pose_error_unchecked
 from squeeze_jax.rl.env import STOP, Env
 from squeeze_jax.robot.camera import project_unchecked
@@ -35,6 +36,7 @@ __all__ = [
     "predicted_add",
     "EVAL_SEED_OFFSET",
     "VALIDATION_SEED_OFFSET",
+    "ACTION_NAMES",
 ]
 
 # Evaluation keys are PRNGKey(EVAL_SEED_OFFSET + seed): disjoint from training keys (the
@@ -43,6 +45,23 @@ EVAL_SEED_OFFSET = 1_000_003
 # Validation keys PRNGKey(VALIDATION_SEED_OFFSET + seed) are for choosing training settings
 # (``eval.py --validation``), so that nothing is tuned on the evaluation episodes.
 VALIDATION_SEED_OFFSET = 2_000_003
+
+# The environment's 13 actions by index, as the figures and the videos name them.
+ACTION_NAMES = [
+    "+x",
+    "-x",
+    "+y",
+    "-y",
+    "+z",
+    "-z",
+    "+rx",
+    "-rx",
+    "+ry",
+    "-ry",
+    "+rz",
+    "-rz",
+    "stop",
+]
 
 
 class Rollout(NamedTuple):
@@ -191,8 +210,6 @@ def make_model_based(env: Env, min_gain: float = 0.0) -> Callable:
     sc = env.scene
     keypoints_E = sc.keypoints_E
     if family_of(env.config.estimator, env.config.estimator_params) == "marker":
-        from squeeze_jax.estimators.families import T_M_ARUCO, MarkerParams, marker_corners
-
         side = dict(env.config.estimator_params).get("side_m", MarkerParams().side_m)
         side = float(side if side is not None else sc.marker_side)
 

@@ -11,14 +11,18 @@ The image pipeline, in the order the data flows:
 * ``keypoints``: image -> keypoints -> PnP: the learned estimator (DOPE analogue).
 * ``rgbd``: ICP refinement of a pose on the depth image (small_gicp; DenseFusion analogue).
 * ``aruco``: the ArUco marker pipeline (cv2.aruco + IPPE_SQUARE PnP).
-* ``image_estimators``: the image estimators by name (``image_estimator(NAME)``) and
-  ``RenderedEstimator``, which renders at ``q`` and then estimates.
-* ``rollout``: episodes whose every estimate comes from a rendered image.
+* ``image_estimators``: the image estimators by name (``image_estimator(NAME)``, the
+  registry of names: ``register_image_estimator``, ``resolve``, ``import_image_estimator``)
+  and ``RenderedEstimator``, which renders at ``q`` and then estimates.
 * ``callback``: the same inside ``jit`` (``jax.pure_callback``), for training in the loop
-  on rendered images (``estimators.make("rendered", image_estimator=NAME)``).
+  on rendered images (``estimators.make("rendered", image_estimator=NAME)``; importing
+  it registers the name "rendered").
+
+Episodes whose every estimate comes from a rendered image are evaluation's
+(``squeeze_jax.evaluation.rendered``), as is the rendered-versus-surrogate study
+(``squeeze_jax.evaluation.surrogate_study``).
 """
 
-from squeeze_jax.evaluation import rendered as rollout
 from squeeze_jax.perception import (
     aruco,
     callback,
@@ -26,6 +30,7 @@ from squeeze_jax.perception import (
     image_estimators,
     keypoints,
     network,
+    preprocess,
     render,
     rgbd,
 )
@@ -60,7 +65,7 @@ __all__ = [
     "keypoints",
     "marker_from_image",
     "network",
+    "preprocess",
     "render",
     "rgbd",
-    "rollout",
 ]

@@ -8,6 +8,9 @@ runs the image estimator on the frame, through ``jax.pure_callback``: the enviro
 rendered frame costs 50-150 ms on a CPU against microseconds for a jitted surrogate, so it
 is for short runs that measure what distilling loses (``docs/distill.md``). Each process
 builds its renderer and estimator once, on first use.
+
+This module registers the name "rendered" in the estimator registry
+(``estimators.registry``); its family is the image estimator's (``FAMILY_OF``).
 """
 
 from __future__ import annotations
@@ -18,7 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["RenderedParams", "make_estimator"]
+from squeeze_jax import estimators
+from squeeze_jax.estimators import registry as estimator_registry
+from squeeze_jax.perception.image_estimators import FAMILY_OF, resolve
+
+__all__ = ["RenderedParams", "build", "family_of", "make_estimator"]
 
 _HOST: dict = {}
 
@@ -38,7 +45,6 @@ def _executor():
 
 def _host_estimator(spec: str):
     if spec not in _HOST:
-        from squeeze_jax.distill.collect import resolve
         from squeeze_jax.perception.image_estimators import RenderedEstimator
         from squeeze_jax.robot.scene import load_scene
 
@@ -50,12 +56,8 @@ def make_estimator(image_estimator: str, seed: int = 0):
     """The ``Estimator`` that renders and runs ``image_estimator`` on every call; step sizes
     are its family's. ``image_estimator`` is a name registered in this process (the four
     built-ins, ``image_estimators.register_image_estimator``, or a ``module:function`` a
-    command line imported with ``distill.collect.import_image_estimator``): it usually
+    command line imported with ``image_estimators.import_image_estimator``): it usually
     comes from a run's ``config.json``, so it is never imported here."""
-    from squeeze_jax.distill.collect import resolve
-    from squeeze_jax.distill.pipeline import FAMILY_OF
-    from squeeze_jax.estimators import families as estimators
-
     spec = str(image_estimator)
     resolve(spec)  # a bad or unregistered spec fails here, at the API boundary
     _, step_t, step_r = estimators.FAMILIES[FAMILY_OF.get(spec, "depth")]
@@ -90,3 +92,25 @@ def make_estimator(image_estimator: str, seed: int = 0):
     return estimators.Estimator(
         "rendered", int(seed), RenderedParams(spec), float(step_t), float(step_r), measure, solve
     )
+
+
+def build(seed: int, **params):
+    """``estimators.make("rendered", seed, image_estimator=NAME)``: ``make_estimator`` of a
+    registered ``NAME``; anything wrong with the parameters or the name is a
+    ``ValueError``."""
+    spec = params.pop("image_estimator", None)
+    if spec is None or params:
+        raise ValueError("params: make('rendered', image_estimator=NAME) (a registered name)")
+    try:
+        return make_estimator(spec, int(seed))
+    except Exception as e:  # noqa: BLE001 - a bad spec is a bad argument
+        raise ValueError(f"image_estimator: {str(e).removeprefix('image estimator: ')}") from e
+
+
+def family_of(params: dict) -> str:
+    """The family a rendered estimator follows: its image estimator's (``FAMILY_OF``,
+    "depth" for a name not in it)."""
+    return FAMILY_OF.get(params.get("image_estimator"), "depth")
+
+
+estimator_registry.register("rendered", build, family_of)

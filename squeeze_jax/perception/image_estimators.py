@@ -17,12 +17,17 @@ it), with ``detect(frame, scene)`` giving the same estimate with what it read of
                        analogue
 =====================  ==================================================================
 
-Names are looked up in a registry, never imported: these four, plus what the running
-process registered itself (``register_image_estimator(NAME, estimate)``, or the
-``module:function`` a command-line ``--image-estimator`` imported,
-``distill.collect.import_image_estimator``). A name read from a file (a run's or a
-surrogate's ``config.json``) resolves only through it, so a downloaded model folder
+Names are looked up in a registry (``core.registry``), never imported: these four, plus
+what the running process registered itself (``register_image_estimator(NAME, estimate)``,
+or the ``module:function`` a command-line ``--image-estimator`` imported,
+``import_image_estimator``). A name read from a file (a run's or a surrogate's
+``config.json``) resolves only through it (``resolve``), so a downloaded model folder
 never runs its own code.
+
+What an estimator does wrong is recorded, never raised, by ``run_estimator``: one that
+raises, returns a non-finite or wrongly shaped pose, or a rotation that is not one, gives
+an invalid estimate with a status code (``STATUS``). Two optional attributes say how to
+render for it: ``needs_depth`` and ``needs_marker``.
 
 ``RenderedEstimator(scene, NAME)`` gives any of them the jitted estimators' signature,
 ``est(key, scene, q) -> (T_C_E_hat, valid)``: it renders configuration ``q`` with the
@@ -32,31 +37,62 @@ paper's image noise (from ``key``) and estimates from the frame. Host code, not 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import importlib
 from typing import Any
 
 import numpy as np
 
+from squeeze_jax.core.registry import Registry
 from squeeze_jax.perception import aruco
 from squeeze_jax.perception.render import COLOR_SIGMA, DEPTH_SIGMA_M, ImageDetection, RendersAtQ
 from squeeze_jax.robot.scene import Scene
 
 __all__ = [
+    "FAMILY_OF",
     "IMAGE_ESTIMATORS",
+    "STATUS",
     "CallableEstimator",
+    "CollectError",
     "ImageDetection",
     "MarkerImageEstimator",
     "RGBDKeypointEstimator",
     "RenderedEstimator",
     "image_estimator",
+    "import_image_estimator",
+    "imported_image_estimators",
     "is_registered",
     "register_image_estimator",
     "registered_image_estimators",
+    "resolve",
+    "run_estimator",
 ]
 
 IMAGE_ESTIMATORS = ("marker", "keypoint_cnn", "keypoint_cnn_tta", "keypoint_cnn_rgbd")
-# What this process registered: name -> estimate(frame, scene) (register_image_estimator).
-_REGISTERED: dict = {}
+# The jitted family whose action steps and agent recipe a registered estimator takes
+# (any other name: "depth").
+FAMILY_OF = {
+    "marker": "marker",
+    "keypoint_cnn": "keypoint",
+    "keypoint_cnn_tta": "keypoint",
+    "keypoint_cnn_rgbd": "depth",
+}
 TTA_SHIFTS = 4  # keypoint_cnn_tta: 4 x 4 window offsets
+# Status of one estimate: why it is invalid (0: valid; 6: distill.collect had no renderer).
+STATUS = {
+    0: "valid",
+    1: "estimator: invalid",
+    2: "estimator raised",
+    3: "non-finite pose",
+    4: "wrong output (shape or type)",
+    5: "not a rigid transform",
+    6: "no renderer",
+}
+
+
+class CollectError(ValueError):
+    """A bad estimator spec, a bad sample set or a shard folder made for other samples
+    (``distill.collect`` raises the last two)."""
 
 
 def _rgb(frame):
@@ -151,6 +187,38 @@ class RGBDKeypointEstimator:
         return d.T_C_E, d.valid
 
 
+def _build_builtin(name: str, **kwargs):
+    """The built-in image estimator ``name`` built with ``kwargs`` (``image_estimator``)."""
+    if name == "marker":
+        return MarkerImageEstimator(**kwargs)
+    from squeeze_jax.perception.keypoints import KeypointEstimator
+
+    rgbd_kw = {k: kwargs.pop(k) for k in ("fallback", "refine_kwargs") if k in kwargs}
+    if name != "keypoint_cnn_rgbd" and rgbd_kw:
+        raise ValueError(f"{name}: unknown arguments {sorted(rgbd_kw)}")
+    if name == "keypoint_cnn_tta":
+        kwargs = {"shifts": TTA_SHIFTS, "name": name, **kwargs}
+    kp = KeypointEstimator(**kwargs)
+    if name == "keypoint_cnn_tta":
+        kp.needs_depth = False  # RGB only; distill.py need not render depth for it
+    return RGBDKeypointEstimator(kp, **rgbd_kw) if name == "keypoint_cnn_rgbd" else kp
+
+
+def _new_registry() -> Registry:
+    """A registry holding the four built-ins: each entry's ``build`` is its constructor and
+    its ``family`` the jitted family it follows (``FAMILY_OF``). A name the process
+    registers holds the ``estimate`` itself (family None)."""
+    reg = Registry("image estimator")
+    for name in IMAGE_ESTIMATORS:
+        reg.register(name, functools.partial(_build_builtin, name), family=FAMILY_OF[name])
+    return reg
+
+
+_REGISTRY = _new_registry()
+# The specs import_image_estimator imported (a spawned worker imports them again).
+_IMPORTED: set = set()
+
+
 def register_image_estimator(name: str, estimate) -> None:
     """Register ``estimate(frame, scene) -> (T_C_E_hat, valid)`` under ``name`` for this
     process, so that names in files (a run's ``config.json``: ``estimators.make("rendered",
@@ -166,20 +234,25 @@ def register_image_estimator(name: str, estimate) -> None:
             "estimate: a callable (frame, scene) -> (T_C_E_hat, valid), "
             f"got {type(estimate).__name__}"
         )
-    old = _REGISTERED.get(name)
-    if old is not None and old is not estimate:
+    if name in _REGISTRY and _REGISTRY.entry(name).build is not estimate:
         raise ValueError(f"name: {name!r} is already registered to another estimator")
-    _REGISTERED[name] = estimate
+    _REGISTRY.register(name, estimate)
 
 
 def is_registered(name) -> bool:
     """Whether ``name`` is a built-in or registered image estimator of this process."""
-    return isinstance(name, str) and (name in IMAGE_ESTIMATORS or name in _REGISTERED)
+    return name in _REGISTRY
 
 
 def registered_image_estimators() -> tuple[str, ...]:
     """The built-in names, then those this process registered (in order)."""
-    return IMAGE_ESTIMATORS + tuple(_REGISTERED)
+    return _REGISTRY.names()
+
+
+def imported_image_estimators() -> tuple[str, ...]:
+    """The ``module:function`` specs that ``import_image_estimator`` imported in this
+    process (a spawned worker imports them again to find them by name)."""
+    return tuple(sorted(_IMPORTED))
 
 
 def image_estimator(name: str, **kwargs):
@@ -193,32 +266,137 @@ def image_estimator(name: str, **kwargs):
     the thresholds go to the keypoint network and ``fallback=`` / ``refine_kwargs=`` to
     ``RGBDKeypointEstimator``.
     """
-    if name == "marker":
-        return MarkerImageEstimator(**kwargs)
-    if name in ("keypoint_cnn", "keypoint_cnn_tta", "keypoint_cnn_rgbd"):
-        from squeeze_jax.perception.keypoints import KeypointEstimator
-
-        rgbd_kw = {k: kwargs.pop(k) for k in ("fallback", "refine_kwargs") if k in kwargs}
-        if name != "keypoint_cnn_rgbd" and rgbd_kw:
-            raise ValueError(f"{name}: unknown arguments {sorted(rgbd_kw)}")
-        if name == "keypoint_cnn_tta":
-            kwargs = {"shifts": TTA_SHIFTS, "name": name, **kwargs}
-        kp = KeypointEstimator(**kwargs)
-        if name == "keypoint_cnn_tta":
-            kp.needs_depth = False  # RGB only; distill.py need not render depth for it
-        return RGBDKeypointEstimator(kp, **rgbd_kw) if name == "keypoint_cnn_rgbd" else kp
+    if name in IMAGE_ESTIMATORS:
+        return _REGISTRY.make(name, **kwargs)
     if is_registered(name):
         if kwargs:
             raise ValueError(f"{name}: a registered estimator takes no arguments: {sorted(kwargs)}")
-        return _REGISTERED[name]
+        return _REGISTRY.entry(name).build
     raise ValueError(f"name: one of {registered_image_estimators()}, got {name!r}")
+
+
+# --------------------------------------------------------------------------- specs
+
+
+def _not_registered(spec: str) -> str:
+    return (
+        f"{spec!r} is not a registered image estimator; names in files never import code. "
+        f"To use your own estimator, pass --image-estimator {spec} (eval.py, train.py, "
+        "distill.py) or register it in Python "
+        "(sj.perception.image_estimators.register_image_estimator)"
+    )
+
+
+def resolve(spec):
+    """The image estimator named by ``spec``: a callable (returned as is) or a name
+    registered in this process (``registered_image_estimators()``: the four built-ins,
+    ``register_image_estimator``, or a ``module:function`` that ``import_image_estimator``
+    imported). Never imports anything: ``spec`` may come from a file (a run's or a
+    surrogate's ``config.json``)."""
+    if callable(spec):
+        return spec
+    if not isinstance(spec, str) or not spec:
+        raise CollectError(f"image estimator: a name or 'module:function', got {spec!r}")
+    if is_registered(spec):
+        return image_estimator(spec)
+    if ":" in spec:
+        raise CollectError(f"image estimator: {_not_registered(spec)}")
+    raise CollectError(
+        f"image estimator: {spec!r} is neither one of {registered_image_estimators()} "
+        "nor 'module:function'"
+    )
+
+
+def _split_spec(spec) -> tuple[str, str]:
+    """(module, attribute path) of ``"module:function"``; both dotted Python names."""
+    if not isinstance(spec, str) or ":" not in spec:
+        raise CollectError(f"image estimator: a name or 'module:function', got {spec!r}")
+    mod_name, attr = spec.split(":", 1)
+    for what, name in (("module", mod_name), ("function", attr)):
+        if not name:
+            raise CollectError(f"image estimator {spec!r}: the {what} name is empty")
+        if not all(part.isidentifier() for part in name.split(".")):
+            raise CollectError(
+                f"image estimator {spec!r}: {name!r} is not a dotted {what} name"
+                + (" (relative imports are refused)" if name.startswith(".") else "")
+            )
+    return mod_name, attr
+
+
+def import_image_estimator(spec):
+    """Import the image estimator ``"module:function"`` (``function`` may be an attribute
+    path) and register it under ``spec`` for this process, so that ``resolve`` and
+    ``estimators.make("rendered", image_estimator=spec)`` find it; a registered name is
+    returned as ``resolve`` gives it. The explicit act of a caller: the CLIs call it for
+    their own ``--image-estimator`` argument, never for a name read from a file. Whatever
+    the import does wrong (no such module, a syntax error, an exception the module raises,
+    a missing or non-callable attribute) is a ``CollectError`` naming ``spec`` and the
+    cause."""
+    if is_registered(spec) or callable(spec):
+        return resolve(spec)
+    if isinstance(spec, str) and ":" not in spec:
+        return resolve(spec)  # the "neither one of" error
+    mod_name, attr = _split_spec(spec)
+    try:
+        obj = importlib.import_module(mod_name)
+    except (Exception, SystemExit) as e:  # noqa: BLE001 - any failure of user code on import
+        what = "cannot import" if isinstance(e, ImportError) else "importing raised"
+        raise CollectError(
+            f"image estimator {spec!r}: {what} {mod_name!r}: {type(e).__name__}: {e}"
+        ) from e
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except Exception as e:  # noqa: BLE001 - AttributeError or a module's __getattr__
+            raise CollectError(f"image estimator {spec!r}: {mod_name} has no {attr!r}") from e
+    if not callable(obj):
+        raise CollectError(f"image estimator {spec!r}: {attr} is not callable")
+    register_image_estimator(spec, obj)
+    _IMPORTED.add(spec)
+    return obj
+
+
+def _check_output(out) -> tuple[np.ndarray, bool, int]:
+    try:
+        T, valid = out
+        T = np.asarray(T, np.float64)
+        valid = bool(np.asarray(valid))
+    except Exception:  # noqa: BLE001 - any malformed return is a malformed return
+        return np.eye(4), False, 4
+    if T.shape != (4, 4):
+        return np.eye(4), False, 4
+    if not np.all(np.isfinite(T)):
+        return np.eye(4), False, 3
+    R = T[:3, :3]
+    if (
+        np.abs(R @ R.T - np.eye(3)).max() > 1e-3
+        or abs(np.linalg.det(R) - 1) > 1e-3
+        or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-6
+    ):
+        return np.eye(4), False, 5
+    if not valid:
+        return T, False, 1
+    return T, True, 0
+
+
+def run_estimator(estimator, frame, scene) -> tuple[np.ndarray, bool, int, str]:
+    """``estimator(frame, scene)`` made safe: (T_C_E_hat, valid, status, message)."""
+    try:
+        out = estimator(frame, scene)
+    except Exception as e:  # noqa: BLE001 - a failing estimator is a sample, not a crash
+        return np.eye(4), False, 2, f"{type(e).__name__}: {e}"[:200]
+    T, valid, status = _check_output(out)
+    return T, valid, status, "" if status in (0, 1) else STATUS[status]
+
+
+# --------------------------------------------------------------------------- wrappers
 
 
 @dataclasses.dataclass(eq=False)
 class CallableEstimator:
     """A plain ``estimate(frame, scene) -> (T_C_E_hat, valid)`` given ``detect``: an
     estimate that raises, is not finite, is not a rigid transform or has the wrong shape is
-    an invalid detection whose ``reason`` says why (``distill.collect.run_estimator``)."""
+    an invalid detection whose ``reason`` says why (``run_estimator``)."""
 
     fn: Any
     name: str = ""
@@ -231,8 +409,6 @@ class CallableEstimator:
         self.needs_marker = bool(getattr(self.fn, "needs_marker", self.needs_marker))
 
     def detect(self, frame, scene: Scene) -> ImageDetection:
-        from squeeze_jax.distill.collect import run_estimator
-
         T, valid, status, msg = run_estimator(self.fn, frame, scene)
         return ImageDetection(T, valid, np.zeros((0, 2)), msg or ("" if valid else "invalid"))
 

@@ -27,8 +27,11 @@ import numpy as np
 import optax
 from flax import serialization, struct
 
+from squeeze_jax.core.io import write_bytes, write_text
+from squeeze_jax.core.plotting import pyplot, save_figure
 from squeeze_jax.perception import network as net
 from squeeze_jax.perception.keypoints import KeypointWeights, save_weights
+from squeeze_jax.perception.preprocess import full_to_window, window_to_full
 
 __all__ = ["KeypointTrainConfig", "TrainState", "init_state", "make_train_step", "run"]
 
@@ -105,11 +108,11 @@ def _targets(cfg, batch, offset):
     seen = batch["in_image"].astype(jnp.float32)  # (B, 9)
     s = net.COARSE_STRIDE
     hc, wc = net.COARSE_IN[0] // 4, net.COARSE_IN[1] // 4
-    c_cells = (uv[:, 8] + 0.5) / s - 0.5
+    c_cells = full_to_window(uv[:, 8], None, s)
     t_c = net.gaussian_targets(c_cells, (hc, wc), cfg.sigma_cells)
     w_c = seen[:, 8]
     xy0 = batch["crop_xy0"].astype(jnp.float32) + 2.0 * offset.astype(jnp.float32)
-    f_cells = (uv - xy0[:, None, :] + 0.5) / net.FINE_STRIDE - 0.5
+    f_cells = full_to_window(uv, xy0[:, None, :], net.FINE_STRIDE)
     n = net.FINE_IN // 2
     inside = jnp.all((f_cells >= -0.5) & (f_cells <= n - 0.5), -1)
     t_f = net.gaussian_targets(f_cells, (n, n), cfg.sigma_cells)
@@ -180,10 +183,10 @@ def make_evaluate(cfg: KeypointTrainConfig, batch: int = 100):
         off = jnp.full((b["uv"].shape[0], 2), MAX_SHIFT // 2, jnp.int32)
         _, (l_c, l_f, logits_f, w_f) = _loss(cfg, params, b, jax.random.PRNGKey(0), off, False)
         c_cells, _ = net.decode(coarse.apply(params["coarse"], b["coarse"]))
-        c_uv = net.COARSE_STRIDE * (c_cells + 0.5) - 0.5
+        c_uv = window_to_full(c_cells, None, net.COARSE_STRIDE)
         kp, conf = net.decode(logits_f)
         xy0 = b["crop_xy0"].astype(jnp.float32) + 2.0 * off.astype(jnp.float32)
-        uv = xy0[:, None] + net.FINE_STRIDE * (kp + 0.5) - 0.5
+        uv = window_to_full(kp, xy0[:, None], net.FINE_STRIDE)
         e_f = jnp.linalg.norm(uv - b["uv"], axis=-1)
         e_c = jnp.linalg.norm(c_uv - b["uv"][:, 8], axis=-1)
         return l_c, l_f, e_f, w_f, e_c, conf
@@ -221,8 +224,6 @@ def _device_data(split: dict) -> dict:
 
 
 def plot_losses(log: list[dict], path) -> None:
-    from squeeze_jax.evaluation.report import pyplot, save_figure
-
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     tr = [r for r in log if r["kind"] == "train"]
@@ -260,7 +261,6 @@ def run(
     """Train on ``data_dir`` (``make_dataset.py``'s output) into ``out``; resumes from
     ``out/checkpoint.msgpack`` if present. Returns the final validation metrics."""
     from squeeze_jax.perception import dataset
-    from squeeze_jax.rl.training import atomic_write_bytes, atomic_write_text
 
     cfg.validate()
     out = Path(out)
@@ -306,8 +306,8 @@ def run(
                 "state": serialization.to_state_dict(jax.tree.map(np.asarray, state)),
                 "log": [json.dumps(r) for r in log],
             }
-            atomic_write_bytes(ckpt, serialization.msgpack_serialize(blob))
-            atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in log))
+            write_bytes(ckpt, serialization.msgpack_serialize(blob))
+            write_text(log_path, "".join(json.dumps(r) + "\n" for r in log))
         if bar is not None:
             bar.update(cfg.chunk)
     if bar is not None:
@@ -324,7 +324,7 @@ def run(
         state.params["coarse"], state.params["fine"], cfg.coarse_width, cfg.fine_width, meta
     )
     save_weights(out / "keypoint_net.msgpack", w)
-    atomic_write_text(out / "config.json", json.dumps(meta, indent=2) + "\n")
-    atomic_write_text(log_path, "".join(json.dumps(r) + "\n" for r in log))
+    write_text(out / "config.json", json.dumps(meta, indent=2) + "\n")
+    write_text(log_path, "".join(json.dumps(r) + "\n" for r in log))
     plot_losses(log, out / "loss_curve.png")
     return final

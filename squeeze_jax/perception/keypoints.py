@@ -3,12 +3,13 @@
 The DOPE analogue (Tremblay et al., CoRL 2018; paper Sec. IV-A): ``network.CoarseNet``
 finds the gripper in the whole frame, ``network.FineNet`` reads the 8 corners of the
 gripper's box and its centroid (``scene.keypoints_E``) off belief maps in a full-resolution
-window around it, and our PnP (``solvers.pnp``) turns the confident keypoints into the
+window around it, and our PnP (``geometry.pnp``) turns the confident keypoints into the
 end-effector pose. The estimate sees only the image: no true pose, no robot pose.
 
 * ``predict(weights, rgb)``: the batched, jittable forward pass, (B, 480, 640, 3) uint8 ->
   keypoints (B, 9, 2) full-resolution pixels, their confidences (B, 9) and the centroid's
-  coarse confidence (B,).
+  coarse confidence (B,). Its inputs are cut by ``perception.preprocess`` (``block_mean``,
+  ``fine_crops``), the module whose host functions cut the dataset's training crops.
 * ``KeypointEstimator(weights)``: the image-level estimator,
   ``est(frame, scene) -> (T_C_E_hat, valid)`` (``frame`` as ``Renderer.render`` returns
   it); ``est.detect(frame, scene)`` also gives the keypoints and a reason when invalid.
@@ -33,7 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from squeeze_jax.core.io import write_bytes
 from squeeze_jax.perception import network as net
+from squeeze_jax.perception import preprocess
 
 __all__ = [
     "DEFAULT_WEIGHTS",
@@ -50,7 +53,6 @@ _ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_WEIGHTS = _ROOT / "models" / "keypoint_cnn" / "keypoint_net.msgpack"
 MAKE_COMMAND = "python make_dataset.py && python train_keypoints.py"
 FRAME_SHAPE = (480, 640, 3)
-_PAD = net.FINE_WINDOW  # zero padding around the frame, so any window can be cut
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,8 +85,6 @@ def _missing(path, why: str) -> str:
 
 def save_weights(path, w: KeypointWeights) -> None:
     """Write ``w`` to ``path`` atomically (flax msgpack)."""
-    from squeeze_jax.rl.training import atomic_write_bytes
-
     blob = {
         "format": "squeeze_jax.keypoint_net/1",
         "coarse_width": w.coarse_width,
@@ -93,7 +93,7 @@ def save_weights(path, w: KeypointWeights) -> None:
         "coarse": jax.tree.map(np.asarray, w.coarse),
         "fine": jax.tree.map(np.asarray, w.fine),
     }
-    atomic_write_bytes(Path(path), serialization.msgpack_serialize(blob))
+    write_bytes(Path(path), serialization.msgpack_serialize(blob))
 
 
 def load_weights(path=None) -> KeypointWeights:
@@ -139,17 +139,10 @@ def _check_params(w: KeypointWeights) -> None:
 # --------------------------------------------------------------------------- forward pass
 
 
-def _block_mean(x, f: int):
-    """(..., H, W, C) -> (..., H/f, W/f, C): the f x f block mean (cv2.INTER_AREA for an
-    integer factor), rounded back to uint8 as the dataset's images are."""
-    *b, h, w, c = x.shape
-    y = x.astype(jnp.float32).reshape(*b, h // f, f, w // f, f, c).mean(axis=(-4, -2))
-    return jnp.clip(jnp.round(y), 0, 255).astype(jnp.uint8)
-
-
 def window_origin(center_xy):
-    """Integer top-left (x0, y0) of the fine window centred at ``center_xy`` (..., 2)."""
-    return jnp.round(center_xy - (net.FINE_WINDOW - 1) / 2.0).astype(jnp.int32)
+    """Integer top-left (x0, y0) of the fine window centred at ``center_xy`` (..., 2)
+    (``preprocess.window_origin`` of ``network.FINE_WINDOW``)."""
+    return preprocess.window_origin(center_xy, net.FINE_WINDOW)
 
 
 def shift_offsets(shifts: int):
@@ -165,27 +158,24 @@ def shift_offsets(shifts: int):
 
 def _predict_one(w: KeypointWeights, rgb, shifts: int = 1):
     coarse, fine = w.nets
-    small = _block_mean(rgb, 4)
+    small = preprocess.block_mean(rgb, 4)
     logits_c = coarse.apply(w.coarse, small[None])[0]
     c_cells, c_conf = net.decode(logits_c)
-    s = net.COARSE_STRIDE
-    center = s * (c_cells + 0.5) - 0.5
+    center = preprocess.window_to_full(c_cells, None, net.COARSE_STRIDE)
     xy0 = window_origin(center)
-    lo = -_PAD
-    hi = jnp.array([FRAME_SHAPE[1], FRAME_SHAPE[0]]) - net.FINE_WINDOW + _PAD
-    padded = jnp.pad(rgb, ((_PAD, _PAD), (_PAD, _PAD), (0, 0)))
-
-    def crop(offset):
-        o = jnp.clip(xy0 + offset, lo, hi)
-        win = jax.lax.dynamic_slice(
-            padded, (o[1] + _PAD, o[0] + _PAD, 0), (net.FINE_WINDOW, net.FINE_WINDOW, 3)
-        )
-        return _block_mean(win, net.FINE_WINDOW // net.FINE_IN), o
-
-    crops, origins = jax.vmap(crop)(jnp.asarray(shift_offsets(shifts)))
+    crops, origins = preprocess.fine_crops(
+        rgb,
+        xy0,
+        jnp.asarray(shift_offsets(shifts)),
+        net.FINE_WINDOW,
+        net.FINE_WINDOW // net.FINE_IN,
+        FRAME_SHAPE[:2],
+    )
     logits_f = fine.apply(w.fine, crops)
     kp_cells, conf = net.decode(logits_f)  # (n, 9, 2), (n, 9)
-    uv = origins[:, None, :].astype(jnp.float32) + net.FINE_STRIDE * (kp_cells + 0.5) - 0.5
+    uv = preprocess.window_to_full(
+        kp_cells, origins[:, None, :].astype(jnp.float32), net.FINE_STRIDE
+    )
     return jnp.mean(uv, 0), jnp.mean(conf, 0), c_conf, center
 
 
@@ -239,11 +229,12 @@ class KeypointDetection(NamedTuple):
 
 @functools.lru_cache(maxsize=8)
 def _pnp_fn(iters: int, max_rms_px: float):
-    from squeeze_jax.geometry import solvers
+    from squeeze_jax.geometry.pnp import pnp_unchecked
+    from squeeze_jax.geometry.points import reproject
 
     def f(K, P, uv, w):
-        T, ok = solvers.pnp_unchecked(K, P, uv, w, max_rms_px, iters=iters, fast=False)
-        e = jnp.linalg.norm(solvers.reproject(K, T[:3, :3], T[:3, 3], P)[0] - uv, axis=-1)
+        T, ok = pnp_unchecked(K, P, uv, w, max_rms_px, iters=iters, fast=False)
+        e = jnp.linalg.norm(reproject(K, T[:3, :3], T[:3, 3], P)[0] - uv, axis=-1)
         rms = jnp.sqrt(jnp.sum(w * e**2) / jnp.maximum(jnp.sum(w), 1.0))
         return T, ok, rms
 

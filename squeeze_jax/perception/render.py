@@ -45,7 +45,7 @@ COLOR_SIGMA = 0.007  # paper IV-A: colour noise std (image in [0, 1])
 DEPTH_SIGMA_M = 0.1  # paper IV-A: depth noise std (m)
 ARUCO_DICT = cv2.aruco.DICT_4X4_50
 ARUCO_ID = 1
-T_M_ARUCO = np.diag([1.0, -1.0, -1.0, 1.0])  # as estimators._T_M_ARUCO (see there)
+T_M_ARUCO = np.diag([1.0, -1.0, -1.0, 1.0])  # as estimators.marker.T_M_ARUCO (see there)
 
 
 class RenderError(RuntimeError):

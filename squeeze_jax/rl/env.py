@@ -49,9 +49,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from squeeze_jax import estimators
 from squeeze_jax.core import se3
 from squeeze_jax.core.checks import check_finite, finite_p, is_concrete
-from squeeze_jax.estimators import families as estimators_lib
 from squeeze_jax.geometry.metrics import add_unchecked
 from squeeze_jax.rl.reward import log_ratio_reward
 from squeeze_jax.rl.reward import reward as reward_fn
@@ -84,8 +84,9 @@ WORKSPACE_POINTS_R = np.stack(
 class EnvConfig:
     """Environment configuration. Lengths in metres, angles in radians.
 
-    estimator: a family name ("keypoint", "depth", "zero_shot", "marker"), "distilled"
-      (a surrogate of an image estimator; ``estimator_params=(("path", DIR),)``), an
+    estimator: a registered name (``estimators.names()``): a family ("keypoint", "depth",
+      "zero_shot", "marker"), "distilled" (a surrogate of an image estimator;
+      ``estimator_params=(("path", DIR),)``) or "rendered"; an
       ``estimators.Estimator``, or any function ``estimate(key, scene, q) -> (T, valid)``
       for one configuration q (n,) (plug in your own estimator).
     estimator_seed / estimator_params: passed to ``estimators.make`` for a name.
@@ -166,10 +167,10 @@ class EnvConfig:
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be a positive number, got {v}")
-        if isinstance(self.estimator, str) and self.estimator not in estimators_lib.NAMES:
+        if isinstance(self.estimator, str) and self.estimator not in estimators.names():
             raise ValueError(
                 f"estimator: unknown estimator {self.estimator!r}; choose from "
-                f"{sorted(estimators_lib.NAMES)} or pass a function"
+                f"{sorted(estimators.names())} or pass a function"
             )
         if not isinstance(self.estimator, str) and not callable(self.estimator):
             raise ValueError("estimator: a family name or a callable estimate(key, scene, q)")
@@ -278,9 +279,9 @@ def _action(action):
 
 def _resolve_estimator(cfg: EnvConfig):
     if isinstance(cfg.estimator, str):
-        est = estimators_lib.make(cfg.estimator, cfg.estimator_seed, **dict(cfg.estimator_params))
+        est = estimators.make(cfg.estimator, cfg.estimator_seed, **dict(cfg.estimator_params))
         return est.single, est.step_t, est.step_r
-    if isinstance(cfg.estimator, estimators_lib.Estimator):
+    if isinstance(cfg.estimator, estimators.Estimator):
         return cfg.estimator.single, cfg.estimator.step_t, cfg.estimator.step_r
     return cfg.estimator, 0.002, float(np.deg2rad(2.0))
 
@@ -386,7 +387,7 @@ def make_env(config: EnvConfig | None = None, scene: Scene | None = None) -> Env
 
     # Constants, computed by one jitted call (run eagerly, each op is compiled on its own:
     # seconds), with the chain's FK on every backend (equal to MJX's to float rounding,
-    # tests/test_cell.py; an eager MJX FK took about 20 s on a CPU).
+    # tests/robot/test_cell.py; an eager MJX FK took about 20 s on a CPU).
     @jax.jit
     def _home():
         T = kinematics.fk_unchecked(scene.replace(kinematics="chain"), scene.q_home)

@@ -20,6 +20,10 @@ Units are those of the rest of the library: metres, radians, pixels. A pose is
 ``[x, y, z, rx, ry, rz]`` with ``R = Rz(rz) @ Ry(ry) @ Rx(rx)`` (``sj.PoseRanges``'s
 pose6, scipy's ``from_euler("xyz")``). The camera pose is that of its optical frame
 (OpenCV: x right, y down, z forward) in the robot base frame R.
+
+This module builds the cell (the MJCF edits, the scene) and caches it by the content of
+its files; the file's schema is parsed in ``robot.cell_file`` (``Cell``, ``CellError``)
+and the compiled cell checked in ``robot.cell_check`` (``check_cell``).
 """
 
 from __future__ import annotations
@@ -27,71 +31,25 @@ from __future__ import annotations
 import collections
 import dataclasses
 import hashlib
-import math
 import threading
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from squeeze_jax.core.schema import Fields, SchemaError, intrinsics_problem, load_yaml
-from squeeze_jax.robot.sampling import PoseRanges
+from squeeze_jax.core.schema import load_yaml
+from squeeze_jax.robot.cell_check import check_cell
+from squeeze_jax.robot.cell_file import MAX_ANGLE, Cell, CellError, cell_error, parse_cell
 from squeeze_jax.robot.scene import Scene, base_world_T, load_scene, world_T
 
 __all__ = ["Cell", "CellError", "load_cell", "cell_from_dict", "check_cell", "shipped_cells"]
 
-_TOP = (("mjcf", "camera", "ranges"), ("name", "description", "site", "target", "home", "steps"))
-_CAMERA = (("pose", "intrinsics", "resolution"), ("name",))
-_TARGET = ((), ("type", "dictionary", "id", "size", "pose", "site"))
-_RANGES = (("episode", "data"), ())
-_BOX = (("low", "high"), ())
-_STEPS = ((), ("t", "r"))
-# Plausibility of lengths and angles (metres, radians): beyond these a value is in another
-# unit, and the message says which one it looks like.
-MAX_CAMERA_DISTANCE = 10.0  # m, camera from the robot base (a cell is a room, not a hall)
-MAX_TARGET_OFFSET = 1.0  # m, marker frame from the tool frame (the plate is on the tool)
-MAX_BOX_POSITION = 10.0  # m, a box bound from the base
-MARKER_SIDE = (0.005, 2.0)  # m
-MAX_ANGLE = 2 * math.pi  # rad; 90 (degrees) is not an angle in radians
-MAX_STEP = (0.2, 0.5)  # m, rad: one action
-# What "the camera sees it" means in check_cell: every point inside the image (10 px in),
-# at a distance a camera resolves, and large enough in the image for an estimator.
-MIN_APPARENT_PX = 20.0  # px across: an ArUco 4x4 marker is 6 cells, ~3 px a cell
-VIEW_DEPTH = (0.05, 20.0)  # m, camera to gripper / marker
 # A value this close to the MJCF's is not an override, so the scene stays bit for bit
 # (MuJoCo stores intrinsics in float32: 1e-3 px).
 _SAME = 1e-9  # m, rad
 _SAME_PX = 1e-3
 _HERE = Path(__file__).resolve().parents[1]  # the package folder
-
-
-class CellError(SchemaError):
-    """A cell file that cannot be used; the message names the file and the field
-    (a ``SchemaError``, so a ``ValueError``)."""
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Cell:
-    """A compiled cell: the ``Scene`` and the cell's boxes and step sizes."""
-
-    name: str
-    scene: Scene
-    ranges: PoseRanges  # episode box (initial poses), pose6 of E in R
-    data_ranges: PoseRanges  # data-generation box (distillation, datasets)
-    step_t: float | None  # action step sizes (m, rad); None: the estimator family's
-    step_r: float | None
-    path: Path | None  # the cell file
-    spec: dict  # the file's contents as read
-    checks: dict = dataclasses.field(default_factory=dict)  # what check_cell measured
-
-    @property
-    def obs_ref_rpy_R(self) -> tuple[float, float, float]:
-        """Centre of the episode box's rotations: the state's reference orientation."""
-        lo, hi = np.asarray(self.ranges.low), np.asarray(self.ranges.high)
-        return tuple(float(v) for v in (lo[3:] + hi[3:]) / 2)
 
 
 def shipped_cells() -> dict[str, Path]:
@@ -100,225 +58,6 @@ def shipped_cells() -> dict[str, Path]:
         if base.is_dir():
             return {p.stem: p for p in sorted(base.glob("*.yaml"))}
     return {}
-
-
-# --------------------------------------------------------------------------- parsing
-
-
-def _err(where: str, field: str, msg: str) -> CellError:
-    return CellError(f"{where}: {field}: {msg}")
-
-
-def _mapping(f: Fields, field: str, v, keys, *, optional: bool = False) -> dict:
-    """A mapping with the ``keys = (required, optional)`` of its level; an optional
-    mapping may be absent or null (``{}``)."""
-    if optional and v is None:
-        return {}
-    return f.mapping(field, v, required=keys[0], optional=keys[1])
-
-
-def _angles(f: Fields, field: str, a: np.ndarray) -> None:
-    if np.any(np.abs(a) > MAX_ANGLE):
-        raise f.fail(
-            field,
-            f"angles {np.round(a, 4).tolist()} are beyond 2 pi: they look like degrees; "
-            "angles are radians",
-        )
-
-
-def _pose(f: Fields, field: str, v, *, max_dist: float, of: str) -> np.ndarray:
-    """A pose6 ``[x, y, z, rx, ry, rz]`` (m, rad) as a 4x4 transform (float64); its
-    position at most ``max_dist`` metres from the frame it is given in (``of``)."""
-    p = f.numbers(field, v, 6, what="6 numbers [x, y, z, rx, ry, rz] (m, rad)")
-    _angles(f, field, p[3:])
-    dist = float(np.linalg.norm(p[:3]))
-    if dist > max_dist:
-        raise f.fail(
-            field,
-            f"the position {p[:3].tolist()} is {dist:.4g} m from {of} (at most {max_dist:g} m "
-            "is plausible); lengths are metres: millimetres or centimetres?",
-        )
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("xyz", p[3:]).as_matrix()
-    T[:3, 3] = p[:3]
-    return T
-
-
-def _box(f: Fields, field: str, v) -> PoseRanges:
-    """A box ``{low: pose6, high: pose6}`` of tool poses in the base (m, rad)."""
-    v = _mapping(f, field, v, _BOX)
-    ends = {}
-    for k in ("low", "high"):
-        a = f.numbers(f"{field}.{k}", v[k], 6, what="6 numbers [x, y, z, rx, ry, rz] (m, rad)")
-        _angles(f, f"{field}.{k}", a[3:])
-        if np.any(np.abs(a[:3]) > MAX_BOX_POSITION):
-            raise f.fail(
-                f"{field}.{k}",
-                f"positions {a[:3].tolist()} beyond {MAX_BOX_POSITION:g} m of the base; "
-                "lengths are metres: millimetres or centimetres?",
-            )
-        ends[k] = a
-    lo, hi = ends["low"], ends["high"]
-    if np.any(hi < lo):
-        i = int(np.argmax(hi < lo))
-        raise f.fail(
-            field,
-            f"low {lo.tolist()} must be <= high {hi.tolist()} (entry {i}: low and high swapped?)",
-        )
-    return PoseRanges(tuple(float(x) for x in lo), tuple(float(x) for x in hi))
-
-
-@dataclasses.dataclass(frozen=True)
-class _Parsed:
-    """A cell file's fields, typed and ranged (nothing read from the MJCF yet)."""
-
-    name: str | None
-    mjcf: Path
-    site: str
-    camera_name: str | None
-    T_R_C: np.ndarray  # (4, 4) optical frame in the base
-    intrinsics: tuple[float, float, float, float]  # fx, fy, cx, cy (px)
-    resolution: tuple[int, int]  # W, H (px)
-    target_given: bool
-    target_site: str
-    target_size: float | None  # m
-    T_E_M: np.ndarray | None  # (4, 4) marker in the tool frame
-    home: np.ndarray | None  # (n,) rad (m for a slide)
-    episode: PoseRanges
-    data: PoseRanges
-    step_t: float | None
-    step_r: float | None
-
-
-def _parse(spec, base_dir: Path, where: str) -> _Parsed:
-    """Every field of a cell file typed, ranged and in its unit, or a ``CellError``."""
-    f = Fields(where, CellError)
-    if not isinstance(spec, dict):
-        raise CellError(f"{where}: a cell file is a mapping of keys, got {type(spec).__name__}")
-    spec = _mapping(f, "", spec, _TOP)
-    name = spec.get("name")
-    name = None if name is None else f.string("name", name)
-    if spec.get("description") is not None:
-        f.string("description", spec["description"], what="a text")
-    rel = f.string("mjcf", spec["mjcf"], what="the path of an MJCF (or URDF) file")
-    mjcf = Path(base_dir) / rel
-    if not mjcf.is_file():
-        raise f.fail("mjcf", f"no such file {mjcf}")
-    site = spec.get("site")
-    site = "tool_frame" if site is None else f.string("site", site)
-
-    cam = _mapping(f, "camera", spec["camera"], _CAMERA)
-    cam_name = cam.get("name")
-    cam_name = None if cam_name is None else f.string("camera.name", cam_name)
-    T_R_C = _pose(f, "camera.pose", cam["pose"], max_dist=MAX_CAMERA_DISTANCE, of="the robot base")
-    fx, fy, cx, cy = (
-        float(x)
-        for x in f.numbers(
-            "camera.intrinsics", cam["intrinsics"], 4, what="[fx, fy, cx, cy] in pixels"
-        )
-    )
-    W, H = (
-        int(x)
-        for x in f.numbers(
-            "camera.resolution",
-            cam["resolution"],
-            2,
-            lo=16,
-            hi=8192,
-            integers=True,
-            what="[width, height] in pixels, two integers",
-        )
-    )
-    problem = intrinsics_problem(fx, fy, cx, cy, W, H)
-    if problem is not None:
-        # Either field can be the wrong one; name the resolution when the intrinsics fit
-        # the image turned by 90 degrees ([height, width]), else the intrinsics.
-        swapped = intrinsics_problem(fx, fy, cx, cy, H, W) is None
-        field = "camera.resolution" if swapped else "camera.intrinsics"
-        if intrinsics_problem(fx, cx, fy, cy, W, H) is None:  # read as [fx, cx, fy, cy]
-            problem += "; they fit as [fx, cx, fy, cy]: K's entries row by row?"
-        raise f.fail(
-            field,
-            f"{problem} (camera.intrinsics [fx, fy, cx, cy] = {[fx, fy, cx, cy]}, "
-            f"camera.resolution [width, height] = {[W, H]})",
-        )
-
-    target = _mapping(f, "target", spec.get("target"), _TARGET, optional=True)
-    target = {k: v for k, v in target.items() if v is not None}
-    if "type" in target:
-        f.string("target.type", target["type"], choices=("aruco",))
-    if "dictionary" in target and target["dictionary"] != "DICT_4X4_50":
-        f.string("target.dictionary", target["dictionary"])
-        raise f.fail(
-            "target.dictionary",
-            f"the renderer draws and the detectors read DICT_4X4_50; got "
-            f"{target['dictionary']!r} (other dictionaries are not supported yet)",
-        )
-    if "id" in target and f.integer("target.id", target["id"], lo=0) != 1:
-        raise f.fail(
-            "target.id", f"the renderer draws and the detectors read id 1, got {target['id']}"
-        )
-    tsite = f.string("target.site", target["site"]) if "site" in target else "marker"
-    size = None
-    if "size" in target:
-        size = f.number(
-            "target.size",
-            target["size"],
-            lo=MARKER_SIDE[0],
-            hi=MARKER_SIDE[1],
-            unit="m, the marker's side",
-            hint="lengths are metres: millimetres or centimetres?",
-        )
-    T_E_M = None
-    if "pose" in target:
-        T_E_M = _pose(
-            f, "target.pose", target["pose"], max_dist=MAX_TARGET_OFFSET, of="the tool frame"
-        )
-
-    home = spec.get("home")
-    if home is not None:
-        if not isinstance(home, list | tuple):
-            raise f.fail("home", f"one joint angle (rad) per joint, got {home!r}")
-        home = f.numbers("home", home, len(home), what="one joint angle (rad) per joint")
-
-    ranges = _mapping(f, "ranges", spec["ranges"], _RANGES)
-    episode = _box(f, "ranges.episode", ranges["episode"])
-    data = _box(f, "ranges.data", ranges["data"])
-
-    steps = _mapping(f, "steps", spec.get("steps"), _STEPS, optional=True)
-    step = {}
-    for k, hi, unit, other in (
-        ("t", MAX_STEP[0], "m", "millimetres"),
-        ("r", MAX_STEP[1], "rad", "degrees"),
-    ):
-        if steps.get(k) is not None:
-            step[k] = f.number(
-                f"steps.{k}",
-                steps[k],
-                lo=0.0,
-                hi=hi,
-                lo_open=True,
-                unit=unit,
-                hint=f"one action's step, in {unit}: {other}?",
-            )
-    return _Parsed(
-        name,
-        mjcf,
-        site,
-        cam_name,
-        T_R_C,
-        (fx, fy, cx, cy),
-        (W, H),
-        bool(target),
-        tsite,
-        size,
-        T_E_M,
-        home,
-        episode,
-        data,
-        step.get("t"),
-        step.get("r"),
-    )
 
 
 def _set_pose(elem, T: np.ndarray) -> None:
@@ -442,24 +181,26 @@ def cell_from_dict(
     """Build a ``Cell`` from the parsed contents of a cell file (paths relative to
     ``base_dir``; ``where`` names the source in error messages). Every field is checked
     (``docs/cell.md``'s schema) before MuJoCo compiles anything."""
-    c = _parse(spec, Path(base_dir), where)
+    c = parse_cell(spec, Path(base_dir), where)
     mjcf = c.mjcf
     try:
         ms = mujoco.MjSpec.from_file(str(mjcf))
         m0 = ms.compile()
     except Exception as e:  # MuJoCo's compiler errors
-        raise _err(where, "mjcf", f"MuJoCo could not compile {mjcf} ({e})") from e
+        raise cell_error(where, "mjcf", f"MuJoCo could not compile {mjcf} ({e})") from e
     site = c.site
     if mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, site) < 0:
         names = [m0.site(i).name for i in range(m0.nsite)]
-        raise _err(where, "site", f"no site {site!r} in {mjcf.name} (sites: {names})")
+        raise cell_error(where, "site", f"no site {site!r} in {mjcf.name} (sites: {names})")
     cams = [m0.camera(i).name for i in range(m0.ncam)]
     cam_name = c.camera_name if c.camera_name is not None else (cams[0] if len(cams) == 1 else None)
     if cam_name is None or cam_name not in cams:
-        raise _err(where, "camera.name", f"no camera {cam_name!r} in {mjcf.name} (cameras: {cams})")
+        raise cell_error(
+            where, "camera.name", f"no camera {cam_name!r} in {mjcf.name} (cameras: {cams})"
+        )
     tsite = c.target_site
     if c.target_given and mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_SITE, tsite) < 0:
-        raise _err(where, "target.site", f"no site {tsite!r} in {mjcf.name}")
+        raise cell_error(where, "target.site", f"no site {tsite!r} in {mjcf.name}")
 
     # Chain errors (free or ball joints, unknown geoms) surface here, naming the joint.
     try:
@@ -473,7 +214,7 @@ def cell_from_dict(
             dtype=jnp.float64 if dtype == jnp.float64 else jnp.float32,
         )
     except ValueError as e:
-        raise _err(where, "mjcf", str(e).removeprefix("path: ")) from e
+        raise cell_error(where, "mjcf", str(e).removeprefix("path: ")) from e
     home = c.home
     if home is not None:
         _check_home(where, home, s0)
@@ -495,7 +236,7 @@ def cell_from_dict(
     mc = ms.camera(cam_name)
     if np.abs(T_R_C - T_R_C0).max() > _SAME:
         if mc.parent.name not in ("", "world") and mc.parent != ms.worldbody:
-            raise _err(
+            raise cell_error(
                 where,
                 "camera.pose",
                 f"camera {cam_name!r} is mounted on body "
@@ -537,7 +278,7 @@ def cell_from_dict(
                     continue
                 gs = ms.geom(m0.geom(g).name) if m0.geom(g).name else None
                 if gs is None:
-                    raise _err(where, "target", "the plate's geoms must be named")
+                    raise cell_error(where, "target", "the plate's geoms must be named")
                 T_W_g0 = world_T(m0, d0, "geom", g)
                 T_M_g = np.linalg.inv(T_B_M0) @ np.linalg.inv(T_W_B) @ T_W_g0
                 T_M_g[:2, 3] *= scale
@@ -552,7 +293,9 @@ def cell_from_dict(
         try:
             m = ms.compile()
         except Exception as e:
-            raise _err(where, "camera", f"MuJoCo could not compile the edited model ({e})") from e
+            raise cell_error(
+                where, "camera", f"MuJoCo could not compile the edited model ({e})"
+            ) from e
     else:
         m = mujoco.MjModel.from_xml_path(str(mjcf))  # exactly what load_scene reads
     try:
@@ -561,7 +304,7 @@ def cell_from_dict(
         )
     except ValueError as e:
         field = "home" if str(e).startswith("q_home") else "mjcf"
-        raise _err(where, field, str(e).removeprefix("q_home: ")) from e
+        raise cell_error(where, field, str(e).removeprefix("q_home: ")) from e
     cell = Cell(
         c.name if c.name is not None else Path(where).stem,
         scene,
@@ -581,7 +324,7 @@ def _check_home(where: str, home: np.ndarray, s0: Scene) -> None:
     """``home``: one value per joint, hinges in radians (not degrees)."""
     n = s0.n_joints
     if home.shape != (n,):
-        raise _err(
+        raise cell_error(
             where,
             "home",
             f"{n} joint angles (rad), one per joint {list(s0.joint_names)}, got {len(home)}",
@@ -589,146 +332,9 @@ def _check_home(where: str, home: np.ndarray, s0: Scene) -> None:
     types = s0.joint_types or ("hinge",) * n
     hinge = np.array([t == "hinge" for t in types])
     if np.any(np.abs(home[hinge]) > MAX_ANGLE):
-        raise _err(
+        raise cell_error(
             where,
             "home",
             f"{np.round(home, 4).tolist()}: hinge angles beyond 2 pi look like degrees; "
             "joint angles are radians",
         )
-
-
-# --------------------------------------------------------------------------- checks
-
-
-def _marker_corners_M(side):
-    """(4, 3) corners of the marker's black square in its frame M (m)."""
-    h = side / 2
-    return jnp.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-
-
-def _seen(sc: Scene, T_C_X, points_X, margin_px):
-    """(...,) bool, (...,) px, (...,) m: every point inside the image ``margin_px`` in, at
-    a depth in ``VIEW_DEPTH``, and the points spanning ``MIN_APPARENT_PX`` or more (their
-    larger extent in pixels); the extent and the median depth."""
-    from squeeze_jax.robot import camera
-
-    uv, z = camera.project_unchecked(sc.K, T_C_X, points_X)
-    inside = jnp.all(camera.in_image(uv, z, sc.image_size, margin_px), -1)
-    near = jnp.all((z >= VIEW_DEPTH[0]) & (z <= VIEW_DEPTH[1]), -1)
-    extent = jnp.max(jnp.max(uv, -2) - jnp.min(uv, -2), -1)
-    return inside & near & (extent >= MIN_APPARENT_PX), extent, jnp.median(z, -1)
-
-
-@jax.jit
-def _check_poses(sc: Scene, p6, margin_px):
-    """The per-pose measures of ``check_cell`` for pose6 samples ``p6`` (n, 6); one
-    compilation per scene structure (the scene is an argument, not a closure)."""
-    from squeeze_jax.core import se3
-    from squeeze_jax.robot import kinematics, validity
-
-    n = p6.shape[0]
-    T_R_E = se3.from_pose6_unchecked(p6)
-    T_C_E = sc.T_C_R @ T_R_E
-    view = validity.in_view_unchecked(sc, T_R_E, margin_px)
-    grip, grip_px, grip_z = _seen(sc, T_C_E, sc.keypoints_E, margin_px)
-    T_C_M = T_C_E @ se3.inverse_unchecked(sc.T_6_E) @ sc.T_6_M
-    corners = _marker_corners_M(sc.marker_side).astype(sc.K.dtype)
-    mark, mark_px, mark_z = _seen(sc, T_C_M, corners, margin_px)
-    res = kinematics.ik_unchecked(sc, jnp.broadcast_to(sc.q_home, (n, sc.n_joints)), T_R_E, 30)
-    v = validity.validity_unchecked(sc, res.q, 0.0, margin_px)
-    return dict(
-        in_view=view,
-        gripper_seen=grip,
-        gripper_px=grip_px,
-        gripper_m=grip_z,
-        marker_seen=mark,
-        marker_px=mark_px,
-        marker_m=mark_z,
-        reachable=res.ok,
-        valid=res.ok & v.valid & grip,
-    )
-
-
-def check_cell(
-    cell: Cell,
-    *,
-    n: int = 256,
-    seed: int = 0,
-    where: str = "cell",
-    min_view: float = 0.5,
-    min_reach: float = 0.9,
-) -> dict:
-    """Check that the camera sees the episode box and that IK reaches it.
-
-    ``n`` poses are drawn from the episode box (a fixed ``seed``: this is a property of the
-    cell, not of a run). The camera *sees* the gripper at a pose when its 9 keypoints
-    project inside the image (10 px in), lie 5 cm to 20 m in front of the camera and span
-    20 px or more (``MIN_APPARENT_PX``; a gripper 1000 m away projects inside the image
-    as a dot, which the env's ``in_view`` alone would count); the same for the marker's
-    4 corners. Returned (shares of the ``n`` poses, medians over them):
-
-    - ``in_view``: the env's test at reset (keypoints inside the image);
-    - ``gripper_seen``, ``marker_seen``; ``gripper_px``, ``marker_px`` (px across) and
-      ``gripper_m``, ``marker_m`` (m from the camera);
-    - ``reachable``: IK reaches the pose from home (30 iterations, 0.1 mm, 0.05°);
-    - ``valid``: reachable, collision free, in view and seen.
-
-    Raises a ``CellError`` naming ``ranges.episode`` if fewer than ``min_reach`` are
-    reachable, ``camera.pose`` if the gripper is seen at fewer than ``min_view``, and
-    ``target.pose`` (``target`` if the file gives no pose) if the marker is.
-    """
-    from squeeze_jax.robot.sampling import sample_pose6
-
-    sc = cell.scene
-    if sc.kinematics == "chain":
-        sc = sc.replace(mj_model=None)  # the chain needs no MjModel: one compile per arm
-    p6 = sample_pose6(jax.random.PRNGKey(seed), (n,), cell.ranges, sc.q_low.dtype)
-    m = {k: np.asarray(v) for k, v in _check_poses(sc, p6, 10.0).items()}
-    out = {"n": n}
-    for k in ("in_view", "gripper_seen", "marker_seen", "reachable", "valid"):
-        out[k] = float(np.mean(m[k]))
-    for k in ("gripper_px", "marker_px", "gripper_m", "marker_m"):
-        out[k] = round(float(np.median(m[k])), 3)
-    reach, valid = out["reachable"], out["valid"]
-    if reach < min_reach:
-        raise _err(
-            where,
-            "ranges.episode",
-            f"IK from home reaches {100 * reach:.0f} % of "
-            f"the box's poses (need >= {100 * min_reach:.0f} %); shrink the box, move "
-            "it into the arm's reach, or change home",
-        )
-    for what, field in (
-        ("gripper", "camera.pose"),
-        ("marker", "target.pose" if _target_pose_given(cell.spec) else "target"),
-    ):
-        share = out[f"{what}_seen"]
-        if share >= min_view:
-            continue
-        px, dist = out[f"{what}_px"], out[f"{what}_m"]
-        hint = (
-            "; is camera.pose or target.pose in millimetres?"
-            if dist > VIEW_DEPTH[1] or px < MIN_APPARENT_PX
-            else "; point the camera at the box or move the box"
-        )
-        raise _err(
-            where,
-            field,
-            f"the camera sees the {what} at {100 * share:.0f} % of the episode box's poses "
-            f"(need >= {100 * min_view:.0f} %: inside the image, {VIEW_DEPTH[0]:g} to "
-            f"{VIEW_DEPTH[1]:g} m away, >= {MIN_APPARENT_PX:g} px across); its median "
-            f"distance is {dist:.4g} m and its median size {px:.3g} px{hint}",
-        )
-    if valid < 0.05:
-        raise _err(
-            where,
-            "ranges.episode",
-            f"only {100 * valid:.1f} % of the box's poses "
-            "are reachable, collision free and in view",
-        )
-    return out
-
-
-def _target_pose_given(spec) -> bool:
-    t = spec.get("target") if isinstance(spec, dict) else None
-    return isinstance(t, dict) and t.get("pose") is not None

@@ -218,7 +218,7 @@ def with_backend(scene: Scene, kinematics: str) -> Scene:
 
     Every function of this module, and so the validity test, the sampler, the estimators
     and the environment, then runs on that backend; both give the same poses to float
-    rounding (tests/test_cell.py checks them on every shipped cell).
+    rounding (tests/robot/test_cell.py checks them on every shipped cell).
     """
     if kinematics not in ("chain", "mjx"):
         raise ValueError(f"kinematics: 'chain' or 'mjx', got {kinematics!r}")

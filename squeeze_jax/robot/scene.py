@@ -303,7 +303,7 @@ def camera_numpy(m: mujoco.MjModel, d: mujoco.MjData, cam_id: int, T_R_W: np.nda
     else:
         # MuJoCo's principal offset (px, py) puts the principal point at
         # (W/2 - 0.5 - px, H/2 - 0.5 - py) in OpenCV's pixel convention (integer pixel
-        # centres, y down), as its renderer draws it (checked in tests/test_render.py).
+        # centres, y down), as its renderer draws it (checked in tests/perception/test_render.py).
         fx_l, fy_l, px_l, py_l = m.cam_intrinsic[cam_id]
         K = np.array(
             [

@@ -10,6 +10,7 @@ The paper trains SAC-Discrete with 13 discrete pose-tuning actions on a 13-D sta
 """
 
 from squeeze_jax.rl.sac import losses, networks, replay
+from squeeze_jax.rl.sac.config import SACConfig
 from squeeze_jax.rl.sac.losses import (
     critic_loss,
     critic_target,
@@ -23,7 +24,6 @@ from squeeze_jax.rl.sac.networks import NetworkParams, SACNetworks, make_network
 from squeeze_jax.rl.sac.replay import ReplayBuffer, Transition
 from squeeze_jax.rl.sac.train import (
     METRIC_KEYS,
-    SACConfig,
     SACParams,
     SACTrain,
     TrainingState,

@@ -1,0 +1,240 @@
+"""Calibrate a real cell from recorded data: detections, every solver, consensus, intervals.
+
+    python calibrate.py --manifest recording.yaml --out calib/
+    python calibrate.py --manifest path/to/industrial_calibration_folder --out calib/
+    python calibrate.py --manifest ~/.ros2/easy_handeye2/calibrations/NAME.samples --out calib/
+
+``--manifest`` is a manifest file (YAML or JSON, schema in
+``squeeze_jax.recorded.manifest``), a folder in ros-industrial's ``industrial_calibration``
+layout, or easy_handeye2's saved ``.samples`` (``--setup`` if its calibration_type is
+empty). The target is found in each image with OpenCV (ArUco / AprilTag markers, ChArUco
+boards, chessboards), every AX=XB solver runs and is refined, samples inconsistent with the rest are
+dropped (with the reason), a bootstrap gives 95 % intervals, and the recommended solver's
+result is written to ``--out``: ``calibration.json``, ``calibration.yaml``,
+``residuals.png``, with the same numbers printed as a table and the
+``static_transform_publisher`` line a ROS user pastes.
+
+It never exits 0 with a calibration no correct model would give: a result whose residuals
+are beyond the plausibility gate (``squeeze_jax.recorded.gate.Gate``, docs/handeye.md)
+is refused (exit 3) with the likely cause (quaternions written scalar-first, poses
+inverted, the wrong setup), and nothing but ``refused.json`` (the numbers, for a
+diagnosis) is written. Bad files and arguments exit 2 with the file and field named.
+
+A thin CLI over ``squeeze_jax.recorded`` (``calibrate_manifest``, the files of
+``recorded.export``); installed as ``squeeze-calibrate``, and ``python calibrate.py`` runs
+the same ``main``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "parser"]
+
+
+def _positive(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number, got {s!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"a finite number > 0, got {s!r}")
+    return v
+
+
+def _int_at_least(lo: int):
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"an integer, got {s!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"an integer >= {lo}, got {v}")
+        return v
+
+    return parse
+
+
+def parser() -> argparse.ArgumentParser:
+    from squeeze_jax.calibration import HAND_EYE_METHODS
+    from squeeze_jax.recorded import Gate
+
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--manifest", required=True, type=Path, help="manifest file or folder")
+    ap.add_argument("--out", required=True, type=Path, help="output folder")
+    ap.add_argument(
+        "--setup",
+        choices=("eye_to_hand", "eye_in_hand"),
+        default=None,
+        help="for an easy_handeye2 .samples file whose calibration_type is empty",
+    )
+    ap.add_argument(
+        "--method",
+        choices=HAND_EYE_METHODS,
+        default=None,
+        help="use this solver (default: the one with the smallest residual)",
+    )
+    ap.add_argument(
+        "--tsai-pairs",
+        choices=("all", "opencv"),
+        default="all",
+        help="pose pairs tsai solves on: all (default), or opencv: those OpenCV's Tsai "
+        "keeps (both motions turning by 17.25-116.42 deg), which reproduces "
+        "cv2.calibrateHandEye's tsai, as easy_handeye uses it",
+    )
+    ap.add_argument(
+        "--bootstrap", type=_int_at_least(20), default=200, help="bootstrap resamples (200; >= 20)"
+    )
+    ap.add_argument(
+        "--consensus-k",
+        type=_positive,
+        default=4.0,
+        help="drop a sample beyond median + k * 1.4826 MAD of the others (4; > 0)",
+    )
+    ap.add_argument("--seed", type=_int_at_least(0), default=0, help="bootstrap seed")
+    g = ap.add_argument_group(
+        "plausibility gate", "refuse a result whose kept samples' residuals exceed these"
+    )
+    gate = Gate()
+    g.add_argument(
+        "--max-residual-mm",
+        type=_positive,
+        default=None,
+        help=f"rms translation residual (default: {1e3 * gate.t_m:.0f} mm, or "
+        f"{100 * gate.t_rel:.0f} %% of the median camera-target distance if larger)",
+    )
+    g.add_argument(
+        "--max-residual-deg",
+        type=_positive,
+        default=None,
+        help=f"rms rotation residual (default {np.degrees(gate.r_rad):.0f} deg)",
+    )
+    g.add_argument(
+        "--max-reprojection",
+        type=_positive,
+        default=None,
+        metavar="FRACTION",
+        help=f"rms reprojection of the target corners through the calibration, as a share of "
+        f"the image diagonal (default {gate.reproj_frac})",
+    )
+    ap.add_argument("--base-frame", default="base_link", help="ROS frame of the robot base")
+    ap.add_argument("--tool-frame", default="tool0", help="ROS frame of the tool")
+    ap.add_argument(
+        "--camera-frame",
+        default="camera_color_optical_frame",
+        help="ROS frame of the camera's optical frame",
+    )
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = parser()
+    args = ap.parse_args(argv)
+    from squeeze_jax.recorded import (
+        CalibrationError,
+        Gate,
+        ImplausibleCalibration,
+        ManifestError,
+        calibrate_manifest,
+        from_easy_handeye,
+        load_manifest,
+        measure,
+    )
+    from squeeze_jax.recorded.export import (
+        calibration_document,
+        refused_document,
+        ros_line,
+        write_calibration,
+        write_refused,
+    )
+
+    try:
+        if args.manifest.suffix == ".samples":
+            m = from_easy_handeye(args.manifest, setup=args.setup)
+        else:
+            if args.setup is not None:
+                ap.error("--setup is only for an easy_handeye2 .samples file")
+            m = load_manifest(args.manifest)
+    except ManifestError as e:
+        print(f"calibrate.py: error: {e}", file=sys.stderr)
+        return 2
+    d = Gate()
+    gate = Gate(
+        t_m=d.t_m if args.max_residual_mm is None else 1e-3 * args.max_residual_mm,
+        t_rel=d.t_rel if args.max_residual_mm is None else 0.0,
+        r_rad=d.r_rad
+        if args.max_residual_deg is None
+        else float(np.deg2rad(args.max_residual_deg)),
+        reproj_frac=d.reproj_frac if args.max_reprojection is None else args.max_reprojection,
+    )
+    try:
+        meas = measure(m, progress=True)
+        names, failed = meas.names, meas.failed
+        print(f"target found in {len(names)} of {len(m.samples)} samples")
+        for f in failed:
+            print(f"  not used: sample {f['sample']}: {f['reason']}")
+        cal, _ = calibrate_manifest(
+            m,
+            measurements=meas,
+            method=args.method,
+            tsai_pairs=args.tsai_pairs,
+            consensus_k=args.consensus_k,
+            bootstrap=args.bootstrap,
+            seed=args.seed,
+            gate=gate,
+        )
+    except ManifestError as e:
+        print(f"calibrate.py: error: {e}", file=sys.stderr)
+        return 2
+    except ImplausibleCalibration as e:
+        print(f"calibrate.py: error: {e}", file=sys.stderr)
+        write_refused(args.out, refused_document(e, failed=failed, manifest=args.manifest))
+        print(f"wrote {args.out}/refused.json (no calibration)", file=sys.stderr)
+        return 3
+    except CalibrationError as e:
+        print(f"calibrate.py: error: {e}", file=sys.stderr)
+        return 2
+
+    fixed = cal.names[0]
+    print(
+        f"\n{'method':12s} {'closed form t (m)':>30s} {'rms mm/deg':>14s} "
+        f"{'refined t (m)':>30s} {'rms mm/deg':>14s}"
+    )
+    for name, v in cal.methods.items():
+        t0, t1 = v["T_fixed"][:3, 3], v["T_fixed_refined"][:3, 3]
+        print(
+            f"{name:12s} {np.array2string(t0, precision=4):>30s} "
+            f"{1e3 * v['rms_t_m']:6.2f}/{np.degrees(v['rms_r_rad']):5.2f}  "
+            f"{np.array2string(t1, precision=4):>30s} "
+            f"{1e3 * v['rms_t_m_refined']:6.2f}/{np.degrees(v['rms_r_rad_refined']):5.2f}"
+        )
+    for d in cal.dropped:
+        print(f"dropped sample {d['sample']}: {d['reason']}")
+    lo_hi = np.array(cal.intervals["t_m"])
+    print(
+        f"\nrecommended: {cal.method} + refine on {len(cal.used)} samples; {fixed} t = "
+        f"{np.array2string(cal.T_fixed[:3, 3], precision=4)} m, 95 % interval per axis "
+        f"{np.array2string(1e3 * (lo_hi[:, 1] - lo_hi[:, 0]), precision=1)} mm wide"
+    )
+    if m.setup == "eye_to_hand":
+        line = ros_line(cal.T_fixed, args.base_frame, args.camera_frame)
+    else:
+        line = ros_line(cal.T_fixed, args.tool_frame, args.camera_frame)
+    print(line)
+
+    doc = calibration_document(
+        cal, tsai_pairs=args.tsai_pairs, failed=failed, ros=line, manifest=args.manifest
+    )
+    write_calibration(args.out, doc, cal)
+    print(f"wrote {args.out}/calibration.json, calibration.yaml and residuals.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,141 @@
+"""One rendered example: a frame at a pose in its nominal or randomised look, with the
+colour noise, the occlusion flags and the two network inputs cut from it
+(``make_example``); ``ExampleRenderer`` is one process's renderer and randomizer, which
+renders a shard's examples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from squeeze_jax.perception.dataset.config import ARRAYS, NOMINAL_SIGMA, DatasetConfig
+from squeeze_jax.perception.dataset.labels import scene32
+from squeeze_jax.perception.dataset.randomize import Randomizer, build_dr_model
+from squeeze_jax.perception.preprocess import crop_window, downsample
+
+__all__ = ["ExampleRenderer", "is_nominal", "make_example"]
+
+
+def _dr_rng(seed: int) -> np.random.Generator:
+    # A stream independent of the colour noise's default_rng(seed) (render._rng).
+    return np.random.default_rng([int(seed), 1])
+
+
+def is_nominal(seed: int, nominal_fraction: float) -> bool:
+    """Whether frame ``seed`` is a nominal frame (the first draw of its DR stream)."""
+    return bool(_dr_rng(seed).random() < nominal_fraction)
+
+
+def _color_noise(rgb: np.ndarray, seed: int, sigma: float) -> np.ndarray:
+    """As ``Renderer.render(q, seed, color_sigma=sigma)`` adds it (same stream, float64)."""
+    if sigma <= 0:
+        return rgb.copy()
+    rng = np.random.default_rng(int(seed))
+    noisy = rgb / 255.0 + rng.normal(0.0, sigma, rgb.shape)
+    return np.clip(np.rint(noisy * 255.0), 0, 255).astype(np.uint8)
+
+
+def make_example(
+    renderer,
+    randomizer: Randomizer,
+    q,
+    seed: int,
+    uv,
+    z,
+    in_image,
+    config: DatasetConfig = DatasetConfig(),  # noqa: B008 - frozen dataclass
+    *,
+    nominal: bool | None = None,
+    keep_frame: bool = False,
+) -> dict:
+    """Render one example at joints ``q`` (6,) with labels ``uv`` (9, 2), ``z`` (9,),
+    ``in_image`` (9,) (``keypoint_labels``).
+
+    The frame's ``seed`` draws (in order, from ``default_rng([seed, 1])``) whether it is
+    nominal, the crop jitter and the DR look; the colour noise comes from
+    ``default_rng(seed)`` exactly as ``Renderer.render(q, seed)`` draws it, so a nominal
+    example equals the nominal renderer's noisy frame with the same seed.
+
+    Args:
+      renderer: ``Renderer(scene, marker=False, mj_model=build_dr_model())``.
+      randomizer: ``Randomizer(renderer.model, scene.K)``.
+      nominal: force (True / False) or draw (None) the nominal look.
+      keep_frame: also return the full noisy ``rgb`` and the noise-free ``depth``.
+
+    Returns:
+      dict with ``coarse``, ``crop``, ``crop_xy0``, ``occluded``, ``nominal``,
+      ``color_sigma`` (and ``rgb``, ``depth``).
+    """
+    uv = np.asarray(uv, np.float64)
+    z = np.asarray(z, np.float64)
+    in_image = np.asarray(in_image, bool)
+    if uv.shape != (9, 2) or z.shape != (9,) or in_image.shape != (9,):
+        raise ValueError(
+            f"uv: labels (9, 2), (9,), (9,), got {uv.shape}, {z.shape}, {in_image.shape}"
+        )
+    rng = _dr_rng(seed)
+    draw_nominal = bool(rng.random() < config.nominal_fraction)
+    nominal = draw_nominal if nominal is None else bool(nominal)
+    jitter = rng.normal(0.0, config.crop_jitter_px, 2)
+    if nominal:
+        randomizer.nominal()
+        sigma = NOMINAL_SIGMA
+    else:
+        randomizer.randomize(rng, uv, z)
+        sigma = float(rng.uniform(0.0, config.color_sigma_max))
+    frame = renderer.render(q, None, depth=True)
+    rgb = _color_noise(frame.rgb, seed, sigma)
+    H, W = rgb.shape[:2]
+    ij = np.clip(np.rint(uv[:, ::-1]).astype(int), 0, [H - 1, W - 1])
+    occluded = in_image & (frame.depth[ij[:, 0], ij[:, 1]] < z - config.occlusion_tol_m)
+    xy0 = np.rint(uv[-1] - config.crop_size / 2 + jitter).astype(np.int32)
+    ex = {
+        "coarse": downsample(rgb, config.coarse_factor),
+        "crop": crop_window(rgb, xy0, config.crop_size, config.crop_out),
+        "crop_xy0": xy0,
+        "occluded": occluded,
+        "nominal": nominal,
+        "color_sigma": np.float32(sigma),
+    }
+    if keep_frame:
+        ex["rgb"], ex["depth"] = rgb, frame.depth
+    return ex
+
+
+class ExampleRenderer:
+    """One process's renderer and randomizer (built once)."""
+
+    def __init__(self, config: DatasetConfig):
+        from squeeze_jax.perception.render import Renderer
+
+        self.config = config
+        scene = scene32()
+        self.renderer = Renderer(
+            scene, marker=False, mj_model=build_dr_model(n_distractors=config.n_distractors)
+        )
+        self.randomizer = Randomizer(self.renderer.model, np.asarray(scene.K), scene.image_size)
+
+    def examples(self, task: dict, progress=None) -> dict[str, np.ndarray]:
+        rows = []
+        for i in range(len(task["seed"])):
+            rows.append(
+                make_example(
+                    self.renderer,
+                    self.randomizer,
+                    task["q"][i],
+                    int(task["seed"][i]),
+                    task["uv"][i],
+                    task["z"][i],
+                    task["in_image"][i],
+                    self.config,
+                )
+            )
+            if progress is not None:
+                progress(1)
+        out = {k: task[k] for k in ("uv", "z", "in_image", "T_C_E", "q", "pose6", "seed")}
+        for k in ("coarse", "crop", "crop_xy0", "occluded", "nominal", "color_sigma"):
+            out[k] = np.stack([r[k] for r in rows])
+        return {k: np.ascontiguousarray(out[k], dtype=ARRAYS[k][1]) for k in ARRAYS}
+
+    def close(self):
+        self.renderer.close()
