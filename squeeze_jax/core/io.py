@@ -156,12 +156,11 @@ class ShardSet:
         folder = Path(self.folder)
         if not folder.is_dir():
             return
-        name = re.compile(rf"{re.escape(self.prefix)}(\d+){re.escape(self.suffix)}")
+        shard = re.compile(rf"{re.escape(self.prefix)}\d+{re.escape(self.suffix)}")
+        torn = re.compile(rf"\.{shard.pattern}(\..*)?")  # a temporary file of write_npz
         keep = {self.path(i).name for i in range(n)}
         for f in folder.iterdir():
-            stem = f.name[1:].split(self.suffix)[0] + self.suffix if f.name[:1] == "." else None
-            torn = stem is not None and name.fullmatch(stem) is not None
-            if torn or (name.fullmatch(f.name) and f.name not in keep):
+            if torn.fullmatch(f.name) or (shard.fullmatch(f.name) and f.name not in keep):
                 f.unlink()
 
     def todo(self, n: int, ok: Callable[[Path, int], bool] | None = None) -> list[int]:
