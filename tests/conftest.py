@@ -80,18 +80,22 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 # The files that take longest, first: with ``--dist loadfile`` (pyproject.toml) a file runs
 # whole on one worker, and starting the long ones first keeps a long one from running alone
 # at the end (longest-first scheduling). Within a file the order is unchanged.
-_LONG_FIRST = (
+_LONG_FIRST = (  # per-file totals of a cold CI run, longest first (``--durations=0``)
     "test_distill.py",
+    "test_recorded_mistakes.py",
     "test_evaluation.py",
-    "test_cell.py",
-    "test_render.py",
     "test_training.py",
-    "test_recorded.py",
-    "test_keypoints.py",
     "test_hand_eye.py",
     "test_estimators.py",
-    "test_fuzz_hand_eye.py",
+    "test_cell.py",
+    "test_keypoints.py",
+    "test_readme.py",
     "test_env.py",
+    "test_fuzz_hand_eye.py",
+    "test_recorded.py",
+    "test_render.py",
+    "test_fuzz_robot.py",
+    "test_solvers.py",
     "test_gym.py",
 )
 
