@@ -18,6 +18,12 @@ inside ``jit`` bad input gives ``valid = False`` and a finite placeholder, never
 from squeeze_jax.calibration.conditioning import COND_LIMITS
 from squeeze_jax.calibration.methods import HAND_EYE_METHODS, OPENCV_TSAI_PAIR_ANGLES, hand_eye
 from squeeze_jax.calibration.multi_pose import calibrate_multi
+from squeeze_jax.calibration.pixels import (
+    PixelFit,
+    pad_observations,
+    refine_and_validate,
+    refine_pixels,
+)
 from squeeze_jax.calibration.refinement import refine
 from squeeze_jax.calibration.single import calibrate
 
@@ -26,6 +32,10 @@ __all__ = [
     "calibrate_multi",
     "hand_eye",
     "refine",
+    "refine_pixels",
+    "refine_and_validate",
+    "pad_observations",
+    "PixelFit",
     "HAND_EYE_METHODS",
     "OPENCV_TSAI_PAIR_ANGLES",
     "COND_LIMITS",

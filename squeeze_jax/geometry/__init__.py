@@ -42,9 +42,10 @@ The LM (``lm.lm``) works over the local 6-vector [rotation vector, translation];
 ``squeeze_jax.geometry.lm``.
 """
 
+from squeeze_jax.geometry.camera_model import project_points
 from squeeze_jax.geometry.ippe import pnp_square
 from squeeze_jax.geometry.metrics import add, pose_error
 from squeeze_jax.geometry.pnp import pnp
 from squeeze_jax.geometry.registration import register
 
-__all__ = ["pnp", "pnp_square", "register", "add", "pose_error"]
+__all__ = ["pnp", "pnp_square", "register", "add", "pose_error", "project_points"]

@@ -18,6 +18,7 @@ from squeeze_jax.testing.opencv import (
     distance_to_opencv,
     opencv_hand_eye,
 )
+from squeeze_jax.testing.pixel_recordings import perturbed, simulated_pixel_recording
 from squeeze_jax.testing.poses import (
     random_joints,
     rotvec_transform,
@@ -62,10 +63,12 @@ __all__ = [
     "mujoco_fk",
     "mujoco_ik_loop",
     "opencv_hand_eye",
+    "perturbed",
     "random_joints",
     "rebuild_recording",
     "recording_truth",
     "rotvec_transform",
+    "simulated_pixel_recording",
     "simulated_recording",
     "start_poses",
     "tf_dict",
