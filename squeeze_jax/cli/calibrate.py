@@ -98,6 +98,19 @@ def parser() -> argparse.ArgumentParser:
         help="drop a sample beyond median + k * 1.4826 MAD of the others (4; > 0)",
     )
     ap.add_argument("--seed", type=_int_at_least(0), default=0, help="bootstrap seed")
+    ap.add_argument(
+        "--refine",
+        choices=("pixels", "pose"),
+        default="pixels",
+        help="pixels (default): refine on every detected corner's reprojection error, with "
+        "the covariance's intervals, a bootstrap over samples and leave-one-out errors; "
+        "pose: refine on the target poses (the pose-space path, its bootstrap intervals)",
+    )
+    ap.add_argument(
+        "--refine-intrinsics",
+        action="store_true",
+        help="with --refine pixels, also refine fx fy cx cy k1 k2 p1 p2 k3",
+    )
     g = ap.add_argument_group(
         "plausibility gate", "refuse a result whose kept samples' residuals exceed these"
     )
@@ -123,6 +136,12 @@ def parser() -> argparse.ArgumentParser:
         help=f"rms reprojection of the target corners through the calibration, as a share of "
         f"the image diagonal (default {gate.reproj_frac})",
     )
+    ap.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="do not keep compiled programs in ~/.cache/squeeze_jax/xla (or "
+        "$JAX_COMPILATION_CACHE_DIR): every run then compiles them again (~30 s on 2 cores)",
+    )
     ap.add_argument("--base-frame", default="base_link", help="ROS frame of the robot base")
     ap.add_argument("--tool-frame", default="tool0", help="ROS frame of the tool")
     ap.add_argument(
@@ -136,6 +155,10 @@ def parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     ap = parser()
     args = ap.parse_args(argv)
+    if not args.no_compile_cache:
+        from squeeze_jax.core.compile_cache import enable_compile_cache
+
+        enable_compile_cache()
     from squeeze_jax.recorded import (
         CalibrationError,
         Gate,
@@ -188,6 +211,8 @@ def main(argv=None) -> int:
             bootstrap=args.bootstrap,
             seed=args.seed,
             gate=gate,
+            refine=args.refine,
+            refine_intrinsics=args.refine_intrinsics,
         )
     except ManifestError as e:
         print(f"calibrate.py: error: {e}", file=sys.stderr)
@@ -217,11 +242,14 @@ def main(argv=None) -> int:
     for d in cal.dropped:
         print(f"dropped sample {d['sample']}: {d['reason']}")
     lo_hi = np.array(cal.intervals["t_m"])
+    how = "refined in pixels" if cal.refinement == "pixels" else "refined in pose space"
     print(
-        f"\nrecommended: {cal.method} + refine on {len(cal.used)} samples; {fixed} t = "
+        f"\nrecommended: {cal.method}, {how}, on {len(cal.used)} samples; {fixed} t = "
         f"{np.array2string(cal.T_fixed[:3, 3], precision=4)} m, 95 % interval per axis "
         f"{np.array2string(1e3 * (lo_hi[:, 1] - lo_hi[:, 0]), precision=1)} mm wide"
     )
+    if cal.refinement == "pixels":
+        _print_pixels(cal)
     if m.setup == "eye_to_hand":
         line = ros_line(cal.T_fixed, args.base_frame, args.camera_frame)
     else:
@@ -234,6 +262,33 @@ def main(argv=None) -> int:
     write_calibration(args.out, doc, cal)
     print(f"wrote {args.out}/calibration.json, calibration.yaml and residuals.png")
     return 0
+
+
+def _print_pixels(cal) -> None:
+    px = cal.pixels
+
+    def widths(iv):
+        t, r = np.array(iv["t_m"]), np.degrees(np.array(iv["r_rad"]))
+        return (
+            f"{np.array2string(1e3 * (t[:, 1] - t[:, 0]), precision=1)} mm, "
+            f"{np.array2string(r[:, 1] - r[:, 0], precision=3)} deg"
+        )
+
+    loo = px["leave_one_out"]
+    ratio = np.array2string(np.array(px["bootstrap"]["width_ratio"]), precision=2)
+    print(
+        f"  reprojection rms {px['rms_px']:.3f} px (noise {px['sigma_px']:.3f} px per "
+        f"coordinate) on {px['n_coords'] // 2} corners\n"
+        f"  95 % intervals from the {cal.intervals['source']}: {widths(cal.intervals)} wide\n"
+        f"    covariance: {widths(px['covariance_intervals'])}; bootstrap over samples: "
+        f"{widths(px['bootstrap'])} (bootstrap / covariance: {ratio})\n"
+        f"    pose-space refinement's bootstrap: {widths(cal.pose['intervals'])}\n"
+        f"  leave-one-out: each sample predicted by the others to "
+        f"{loo['rms_px_mean']:.2f} px rms, {loo['target_mm_mean']:.2f} +- "
+        f"{loo['target_mm_sd']:.2f} mm at the target"
+    )
+    for f in px["flags"]:
+        print(f"  note: {f}")
 
 
 if __name__ == "__main__":

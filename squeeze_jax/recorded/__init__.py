@@ -6,7 +6,9 @@ disk (a manifest file, an ``industrial_calibration`` folder, easy_handeye2's sam
 turns a manifest into arrays (the target found in each image, the samples not used);
 ``screening`` drops duplicates and groups repeated poses; ``solve`` runs one solver and
 ``refine`` on a recording; ``calibrate`` runs every AX=XB solver and ``refine``, drops
-inconsistent samples, bootstraps intervals and recommends a solver; ``gate`` refuses a
+inconsistent samples, bootstraps intervals and recommends a solver, then (by default)
+``pixels`` refines the result on every detected corner's reprojection error, with the
+covariance's intervals, a bootstrap over samples and leave-one-out errors; ``gate`` refuses a
 calibration no correct model would give, naming the likely mistake; ``export`` writes the
 calibration's files. ``calibrate.py`` (``squeeze_jax.cli.calibrate``) is the command line
 over them.
@@ -22,12 +24,15 @@ from squeeze_jax.recorded.calibrate import (
 from squeeze_jax.recorded.gate import Gate
 from squeeze_jax.recorded.manifest import Manifest, ManifestError, Sample
 from squeeze_jax.recorded.measure import Measurements, measure
+from squeeze_jax.recorded.pixels import PixelRefinementError, refine_recording_pixels
 from squeeze_jax.recorded.readers import from_easy_handeye, from_folder, load_manifest
 from squeeze_jax.recorded.screening import rotation_spread
 from squeeze_jax.recorded.solve import residuals
 from squeeze_jax.recorded.targets import Detection, detect
 
 __all__ = [
+    "PixelRefinementError",
+    "refine_recording_pixels",
     "Manifest",
     "ManifestError",
     "Sample",

@@ -42,6 +42,7 @@ from squeeze_jax.calibration.methods import HAND_EYE_METHODS
 from squeeze_jax.core.checks import check_int, check_real
 from squeeze_jax.recorded.gate import Gate, mistake_hints, plausibility, refusal
 from squeeze_jax.recorded.measure import measure
+from squeeze_jax.recorded.pixels import PixelRefinementError, refine_recording_pixels
 from squeeze_jax.recorded.screening import duplicates, rotation_spread
 from squeeze_jax.recorded.solve import ROT_SCALE_M, TSAI_PAIRS, residuals, solve
 
@@ -84,6 +85,12 @@ class Calibration:
     dropped: list  # [{"sample": name, "reason": str}]
     intervals: dict  # {"t_m": [[lo, hi] x3], "r_rad": [[lo, hi] x3], "level": 0.95, "n": B}
     plausibility: dict = dataclasses.field(default_factory=dict)  # the gate's numbers
+    # "pixels": T_fixed / T_moving, used, dropped and intervals are the pixel refinement's
+    # (``recorded.pixels``; its numbers in ``pixels``, the pose-space result in ``pose``);
+    # "pose": the pose-space refinement's, as before.
+    refinement: str = "pose"
+    pixels: dict = dataclasses.field(default_factory=dict)
+    pose: dict = dataclasses.field(default_factory=dict)
 
     @property
     def names(self) -> tuple[str, str]:
@@ -120,6 +127,8 @@ def calibrate_recording(
     dist=None,
     image_size=None,
     sources=None,
+    refine: str = "pixels",
+    refine_intrinsics: bool = False,
 ) -> Calibration:
     """Calibrate from ``K`` robot poses ``T_R_E`` (K, 4, 4) and target poses ``T_C_M``.
 
@@ -133,6 +142,13 @@ def calibrate_recording(
     ``sources``: how the poses were given, ``{"robot": "q" | "matrix", "target": "q" |
     "matrix" | "image"}`` (default: quaternions for both), so that the gate's hints try
     only the mistakes that can have happened.
+    ``refine``: ``"pixels"`` (default) refines the recommended solver's result on every
+    detected corner's reprojection error where ``observations`` are given
+    (``recorded.pixels``: a consensus step in pixels, the covariance's intervals, a
+    bootstrap over samples and leave-one-out errors; ``refine_intrinsics`` also refines
+    fx fy cx cy k1 k2 p1 p2 k3); ``"pose"`` keeps the pose-space result and its bootstrap.
+    Without observations (target poses given, not detected) the result is the pose
+    space's either way (``Calibration.refinement`` says which).
 
     Raises a ``CalibrationError`` for fewer than ``min_samples`` distinct poses, poses
     that do not rotate about two axes, when no solver gives a valid answer or the
@@ -145,6 +161,8 @@ def calibrate_recording(
         raise ValueError(f"setup: eye_to_hand or eye_in_hand, got {setup!r}")
     if method is not None and method not in HAND_EYE_METHODS:
         raise ValueError(f"method: one of {HAND_EYE_METHODS}, got {method!r}")
+    if refine not in ("pixels", "pose"):
+        raise ValueError(f"refine: pixels or pose, got {refine!r}")
     if tsai_pairs not in TSAI_PAIRS:
         raise ValueError(f"tsai_pairs: one of {tuple(TSAI_PAIRS)}, got {tsai_pairs!r}")
     for name, arr in (("T_R_E", T_R_E), ("T_C_M", T_C_M)):
@@ -307,26 +325,69 @@ def calibrate_recording(
     cal = Calibration(
         setup, best, T_fix, T_mov, methods, dt, dr, [names[i] for i in kept], dropped, intervals
     )
-    if gate is None:
-        return cal
-    # ---- the plausibility gate (``recorded.gate``)
-    pred = obs = None
-    if observations is not None and image_size is not None:
-        pred = T_Xr @ T_R_E[kept] @ T_Yr
-        if setup == "eye_in_hand":
-            pred = np.linalg.inv(pred)
-        obs = [observations[i] for i in kept]
-    p, problems = plausibility(
-        gate, T_C_M[kept], dt, dr, n_consensus, n_given, pred, obs, K, dist, image_size
-    )
-    cal.plausibility = p
-    if problems:
-        hints = mistake_hints(
-            T_R_E[distinct], T_C_M[distinct], setup, sources, p["limit_t_m"], gate.r_rad
+    if gate is not None:  # ---- the plausibility gate (``recorded.gate``)
+        pred = obs = None
+        if observations is not None and image_size is not None:
+            pred = T_Xr @ T_R_E[kept] @ T_Yr
+            if setup == "eye_in_hand":
+                pred = np.linalg.inv(pred)
+            obs = [observations[i] for i in kept]
+        p, problems = plausibility(
+            gate, T_C_M[kept], dt, dr, n_consensus, n_given, pred, obs, K, dist, image_size
         )
-        p["hints"] = hints
-        raise ImplausibleCalibration(refusal(problems, hints), cal, hints)
+        cal.plausibility = p
+        if problems:
+            hints = mistake_hints(
+                T_R_E[distinct], T_C_M[distinct], setup, sources, p["limit_t_m"], gate.r_rad
+            )
+            p["hints"] = hints
+            raise ImplausibleCalibration(refusal(problems, hints), cal, hints)
+    if refine == "pixels" and observations is not None:
+        _refine_in_pixels(
+            cal, T_R_E, T_C_M, meas, observations, K, dist, distinct, names, n_consensus,
+            refine_intrinsics=refine_intrinsics, bootstrap=bootstrap, seed=seed,
+            consensus_k=consensus_k, min_samples=min_samples, image_size=image_size,
+            max_dropped=gate.max_dropped if gate is not None else Gate().max_dropped,
+        )  # fmt: skip
     return cal
+
+
+def _refine_in_pixels(cal, T_R_E, T_C_M, meas, observations, K, dist, distinct, names,
+                      n_consensus, **kw):  # fmt: skip
+    """Replace ``cal``'s result by the pixel refinement of the distinct samples, started
+    from the pose-space result (kept in ``cal.pose``); its consensus step in pixels decides
+    which samples stay."""
+    idx = np.flatnonzero(distinct)
+    n_dup = len(cal.dropped) - n_consensus  # the duplicates' drops come first
+    try:
+        px, px_dropped = refine_recording_pixels(
+            T_R_E[idx], T_C_M[idx], [observations[i] for i in idx], K, dist,
+            setup=cal.setup, T_fixed=cal.T_fixed, T_moving=cal.T_moving,
+            names=[names[i] for i in idx], intrinsics=kw.pop("refine_intrinsics"), **kw,
+        )  # fmt: skip
+    except PixelRefinementError as e:
+        raise CalibrationError(f"pixel refinement: {e}") from None
+    cal.pose = {
+        "T_fixed": cal.T_fixed,
+        "T_moving": cal.T_moving,
+        "used": cal.used,
+        "dropped": cal.dropped[n_dup:],
+        "intervals": cal.intervals,
+        "residual_t_m": cal.residual_t_m,
+        "residual_r_rad": cal.residual_r_rad,
+    }
+    cal.T_fixed, cal.T_moving = px.pop("T_fixed"), px.pop("T_moving")
+    cal.refinement = "pixels"
+    cal.pixels = px
+    cal.used = px["used"]
+    cal.dropped = cal.dropped[:n_dup] + px_dropped
+    cal.intervals = px["intervals"]
+    keep = np.isin(np.asarray(names), cal.used)
+    if cal.setup == "eye_to_hand":  # meas = T_C_R T_R_E T_E_M
+        T_X, T_Y = np.linalg.inv(cal.T_fixed), cal.T_moving
+    else:  # meas = inv(T_C_M) = T_M_R T_R_E T_E_C
+        T_X, T_Y = np.linalg.inv(cal.T_moving), cal.T_fixed
+    cal.residual_t_m, cal.residual_r_rad = residuals(T_R_E[keep], meas[keep], T_X, T_Y)
 
 
 def calibrate_manifest(manifest, *, measurements=None, progress: bool = False, **kwargs):

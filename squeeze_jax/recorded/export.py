@@ -84,7 +84,26 @@ def calibration_document(cal, *, tsai_pairs: str, failed, ros: str, manifest) ->
         },
         "ros": ros,
         "manifest": str(manifest),
+        **_refinement(cal),
     }
+
+
+def _refinement(cal) -> dict:
+    """The refinement's own block: ``pixels`` (covariance, bootstrap over samples,
+    leave-one-out errors, reprojection rms) and the pose-space result it started from."""
+    out = {"refinement": cal.refinement}
+    if cal.refinement == "pixels":
+        fixed, moving = cal.names
+        out["pixels"] = cal.pixels
+        p = cal.pose
+        out["pose_refinement"] = {
+            fixed: transform_dict(p["T_fixed"]),
+            moving: transform_dict(p["T_moving"]),
+            "intervals": p["intervals"],
+            "samples_used": p["used"],
+            "samples_dropped": p["dropped"],
+        }
+    return out
 
 
 def refused_document(error, *, failed, manifest) -> dict:
@@ -105,18 +124,31 @@ def refused_document(error, *, failed, manifest) -> dict:
 
 
 def plot_residuals(cal, path: Path) -> None:
-    """The kept samples' refined residuals (translation and rotation), as a PNG."""
+    """The kept samples' residuals (translation and rotation against their own target
+    pose) and, refined in pixels, each sample's reprojection rms and leave-one-out
+    prediction error (px), as a PNG."""
     plt = pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
+    pixels = cal.refinement == "pixels"
+    fig, axes = plt.subplots(3 if pixels else 2, 1, figsize=(7, 6.5 if pixels else 4.5),
+                             sharex=True)  # fmt: skip
     x = np.arange(len(cal.used))
     axes[0].bar(x, 1e3 * cal.residual_t_m, color="tab:blue")
     axes[0].set_ylabel("translation [mm]")
     axes[1].bar(x, np.degrees(cal.residual_r_rad), color="tab:orange")
     axes[1].set_ylabel("rotation [°]")
-    axes[1].set_xticks(x, cal.used)
-    axes[1].set_xlabel("sample (kept)")
+    if pixels:
+        px = cal.pixels
+        fit = [px["per_sample_rms_px"][n] for n in cal.used]
+        loo = px["leave_one_out"]["rms_px"]
+        axes[2].bar(x - 0.2, fit, 0.4, color="tab:green", label="fit (all samples)")
+        axes[2].bar(x + 0.2, loo, 0.4, color="tab:red", label="left out, predicted")
+        axes[2].set_ylabel("reprojection rms [px]")
+        axes[2].legend(fontsize=8)
+    axes[-1].set_xticks(x, cal.used)
+    axes[-1].set_xlabel("sample (kept)")
     dropped = ", ".join(d["sample"] for d in cal.dropped) or "none"
-    axes[0].set_title(f"residuals of {cal.method} + refine; dropped: {dropped}", fontsize=9)
+    how = "refined in pixels" if pixels else "+ refine"
+    axes[0].set_title(f"residuals of {cal.method} {how}; dropped: {dropped}", fontsize=9)
     fig.tight_layout()
     save_figure(fig, path, dpi=110, close=True)
 
