@@ -143,3 +143,19 @@ def test_the_shared_charuco_recording_in_pixels(tmp_path_factory):
     m = from_folder(folder)
     cal, _ = calibrate_manifest(m, bootstrap=40, refine="pose")
     assert cal.refinement == "pose" and np.allclose(t_pose, cal.T_fixed[:3, 3], atol=1e-9)
+
+
+def test_eye_in_hand_with_a_single_marker_s_four_corners():
+    """The other setup, and a target of four corners (one ArUco / AprilTag marker): the
+    pixel refinement beats the pose space's answer and its interval holds the truth."""
+    rec = simulated_pixel_recording(np.random.default_rng(8), 15, setup="eye_in_hand",
+                                    noise_px=0.3, board=(2, 2), square=0.1)  # fmt: skip
+    cal = _calibrate(rec, setup="eye_in_hand")
+    assert cal.refinement == "pixels" and cal.names == ("T_E_C", "T_R_M")
+    T = rec.T_fixed  # T_E_C
+    err_px = np.linalg.norm(cal.T_fixed[:3, 3] - T[:3, 3])
+    err_pose = np.linalg.norm(cal.pose["T_fixed"][:3, 3] - T[:3, 3])
+    assert err_px < err_pose, (err_px, err_pose)
+    sd = np.sqrt(np.diag(cal.pixels["covariance"]))[:3]
+    assert np.all(np.abs(cal.T_fixed[:3, 3] - T[:3, 3]) < 4 * sd)
+    np.testing.assert_allclose(cal.T_moving[:3, 3], rec.T_moving[:3, 3], atol=5e-3)
