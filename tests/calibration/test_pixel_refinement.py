@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.integrate import quad
 
 from squeeze_jax.calibration import pixels as pr
 from squeeze_jax.core import se3
@@ -186,7 +187,13 @@ def test_noise_level(noisy):
     m = data.corner_mask
     n = 2 * m.sum()
     assert fit.rms_px == pytest.approx(np.sqrt(e2[m].mean()), rel=1e-9)
-    sigma = np.sqrt(np.sum(fit.huber_weights * e2) / (n - 12))
+    # the Huber weights' shrinkage of the sum, for Rayleigh residual norms (scipy's quad)
+    c = 1.345 * 1.4826 * np.sqrt(2 * np.log(2))
+    ray = lambda e, g: g(e) * e * np.exp(-e * e / 2)  # noqa: E731
+    shrink = (quad(ray, 0, c, args=(lambda e: e * e,))[0]
+              + quad(ray, c, np.inf, args=(lambda e: c * e,))[0]) / 2  # fmt: skip
+    assert pr.HUBER_CONSISTENCY == pytest.approx(shrink, rel=1e-9)
+    sigma = np.sqrt(np.sum(fit.huber_weights * e2) / (n - 12) / shrink)
     assert fit.sigma_px == pytest.approx(sigma, rel=1e-9)
     assert 0.45 < fit.sigma_px < 0.55
     assert fit.rms_px == pytest.approx(NOISE_PX * np.sqrt(2), rel=0.1)

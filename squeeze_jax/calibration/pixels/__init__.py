@@ -42,6 +42,7 @@ The modules, bottom to top:
 from squeeze_jax.calibration.pixels.data import PixelData, pad_observations
 from squeeze_jax.calibration.pixels.model import (
     COND_LIMIT,
+    HUBER_CONSISTENCY,
     PARAM_NAMES,
     SETUPS,
     K_of,
@@ -74,6 +75,7 @@ from squeeze_jax.calibration.pixels.validation import (
 __all__ = [
     "CHI2_3DOF_95",
     "COND_LIMIT",
+    "HUBER_CONSISTENCY",
     "LeaveOneOut",
     "PARAM_NAMES",
     "PixelBootstrap",

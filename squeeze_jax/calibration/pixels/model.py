@@ -23,6 +23,8 @@ of a valid fit (``COND_LIMIT``) live here too, beside ``n_params``.
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 from squeeze_jax.core import se3
@@ -61,6 +63,22 @@ COND_LIMIT = 1e10  # equilibrated normal matrix; a degenerate set reaches ~1e14 
 HUBER_K = 1.345  # Huber's threshold in robust scales (95 % efficiency, 1-D Gaussian)
 REJECT_K = 3.0  # the rejection point in Huber thresholds: 3 c = 7 sigma for Gaussian corners
 MAD_K = 1.4826  # median absolute deviation -> Gaussian sd
+
+
+def huber_consistency() -> float:
+    """E[w e^2] / E[e^2] for Gaussian corner noise: how much the Huber weights shrink the
+    weighted residual sum that estimates sigma^2. A corner's 2-D residual norm e is
+    Rayleigh(sigma); with the threshold c = HUBER_K * MAD_K * median(e) (in units of sigma,
+    median(e) = sqrt(2 ln 2)), E[min(e^2, c e)] = 2 - 2 exp(-c^2/2) + c sqrt(pi/2)
+    erfc(c / sqrt(2)), against E[e^2] = 2. The skipped tail beyond REJECT_K c (7 sigma)
+    changes it by less than 1e-9. 0.9643 with the constants above: without it, sigma reads
+    1.8 % low (measured: 0.982 px for 1 px) and the intervals are 2 % too narrow."""
+    c = HUBER_K * MAD_K * math.sqrt(2.0 * math.log(2.0))
+    tail = c * math.sqrt(math.pi / 2.0) * math.erfc(c / math.sqrt(2.0))
+    return (2.0 - 2.0 * math.exp(-c * c / 2.0) + tail) / 2.0
+
+
+HUBER_CONSISTENCY = huber_consistency()
 MIN_DEPTH = 1e-6  # m: a used corner closer (or behind) invalidates a fit / an LM trial
 
 

@@ -24,7 +24,9 @@ class PixelFit(NamedTuple):
     T_moving: jax.Array  # (4, 4) T_E_M (eye-to-hand) or T_R_M (eye-in-hand)
     K: jax.Array  # (3, 3) intrinsics (refined with intrinsics=True, else as given)
     dist: jax.Array  # (D,) distortion (12 terms from the jitted twin)
-    sigma_px: jax.Array  # () noise level per pixel coordinate, sqrt(sum w r^2 / (n - P))
+    sigma_px: (
+        jax.Array
+    )  # () noise level per pixel coordinate, sqrt(sum w r^2 / (n - P) / HUBER_CONSISTENCY)
     rms_px: jax.Array  # () rms of the used corners' residual norms (px, unweighted)
     rms_per_sample: jax.Array  # (S,) rms px of each sample's corners (also unused samples)
     cov: jax.Array  # (P, P) covariance of the parameters (PARAM_NAMES order)

@@ -44,6 +44,7 @@ import jax.numpy as jnp
 
 from squeeze_jax.calibration.pixels.model import (
     COND_LIMIT,
+    HUBER_CONSISTENCY,
     HUBER_K,
     MAD_K,
     MIN_DEPTH,
@@ -206,6 +207,8 @@ def fit_one(
     n_coords = 2.0 * jnp.sum(corner_w)
     dof = n_coords - P
     sigma2 = jnp.sum(omega * e2) / jnp.maximum(dof, 1.0)
+    if robust:  # static: the Huber weights shrink the sum (``model.huber_consistency``)
+        sigma2 = sigma2 / HUBER_CONSISTENCY
     d, Hs = _equilibrate(H)
     Hs_inv = jnp.linalg.solve(Hs, jnp.eye(P, dtype=dt))
     cond = jnp.sqrt(jnp.sum(Hs * Hs) * jnp.sum(Hs_inv * Hs_inv))

@@ -1,20 +1,20 @@
 """The pixel refinement's uncertainty: camera-pose errors, intervals and coverage
 (jittable, batched), and the comparison of the covariance with the bootstrap.
 
-Uncertainty (Hartley & Zisserman, "Multiple View Geometry", 2nd ed., sec. 5.2.3 and
-A6.4; Gauss-Newton covariance at the solution, computed by ``solve``): ``sigma^2 =
-sum(w r^2) / (n_coords - n_params)`` over every used corner coordinate (w: sample weight x
-Huber weight), and ``cov = sigma^2 (J^T W J)^-1`` over all parameters; ``cov_camera`` its
-6x6 camera block [position (m), orientation (rad)]. ``camera_intervals`` gives the
-per-axis 95 % intervals (+-1.96 sd) and ``camera_coverage`` the per-axis and 95 %
-ellipsoid tests (Mahalanobis^2 of position and orientation separately against
-``CHI2_3DOF_95``) of a known truth; ``interval_width_ratio`` and ``widths_disagree``
-compare the covariance's widths with the bootstrap's.
-
-Measured (simulated 7 x 5 chessboard, 15 poses, 0.5 px; ``tests/calibration/
-test_pixel_refinement.py``): the covariance's sd over the empirical sd of 256 noise
-draws, per camera axis, 0.97-1.10 on three recordings (mean Mahalanobis^2 3.05-3.5 for
-3); the bootstrap's 95 % widths over the covariance's, median 0.93-1.13 per axis over 12
+Uncertainty (Hartley & Zisserman, "Multiple View Geometry", 2nd ed., sec. 5.2.3 and A6.4;
+Gauss-Newton covariance at the solution, computed by ``solve``): ``sigma^2 = sum(w r^2) /
+(n_coords - n_params) / HUBER_CONSISTENCY`` over every used corner coordinate (w: sample
+weight x Huber weight; ``model.huber_consistency`` undoes the weights' shrinkage of the
+sum for Gaussian corners), and ``cov = sigma^2 (J^T W J)^-1`` over all parameters;
+``cov_camera`` its 6x6 camera block [position (m), orientation (rad)].
+``camera_intervals`` gives the per-axis 95 % intervals (+-1.96 sd) and ``camera_coverage``
+the per-axis and 95 % ellipsoid tests (Mahalanobis^2 of position and orientation
+separately against ``CHI2_3DOF_95``) of a known truth; ``interval_width_ratio`` and
+``widths_disagree`` compare the covariance's widths with the bootstrap's. Measured
+(simulated 7 x 5 chessboard, 15 poses, 0.5 px; ``tests/calibration/
+test_pixel_refinement.py``): the covariance's sd over the empirical sd of 256 noise draws,
+per camera axis, 0.97-1.10 on three recordings (mean Mahalanobis^2 3.05-3.5 for 3); the
+bootstrap's 95 % widths over the covariance's, median 0.93-1.13 per axis over 12
 recordings but 0.56-1.78 for single recordings at 15 samples (a third flagged by
 ``widths_disagree`` at 1.5x), 0.70-1.26 at 30 samples (none flagged).
 """
