@@ -27,7 +27,9 @@ in the base; inverting the measurements gives the same form,
    inverted, the other setup) and reporting the one that fits.
 
 The recommendation is the solver whose refined result has the smallest residual on the
-kept samples.
+kept samples. Refinements that end within ``SAME_MINIMUM_REL`` (relative) of the smallest
+reached the same minimum (they differ by where the LM stopped, which rounding moves): of
+those, the first in ``HAND_EYE_METHODS`` is recommended.
 """
 
 from __future__ import annotations
@@ -42,9 +44,13 @@ from squeeze_jax.calibration.methods import HAND_EYE_METHODS
 from squeeze_jax.core.checks import check_int, check_real
 from squeeze_jax.recorded.gate import Gate, mistake_hints, plausibility, refusal
 from squeeze_jax.recorded.measure import measure
-from squeeze_jax.recorded.pixels import PixelRefinementError, refine_recording_pixels
+from squeeze_jax.recorded.pixels import (
+    PixelRefinementError,
+    compile_recording_pixels,
+    refine_recording_pixels,
+)
 from squeeze_jax.recorded.screening import duplicates, rotation_spread
-from squeeze_jax.recorded.solve import ROT_SCALE_M, TSAI_PAIRS, residuals, solve
+from squeeze_jax.recorded.solve import ROT_SCALE_M, TSAI_PAIRS, residuals, solve, solve_all
 
 __all__ = [
     "Calibration",
@@ -105,6 +111,16 @@ def _robust_limit(x, k):
 
 def _cost(dt, dr):
     return np.sqrt(np.mean(dt**2 + (ROT_SCALE_M * dr) ** 2))
+
+
+SAME_MINIMUM_REL = 1e-4  # refined costs this close (relative) are one minimum
+
+
+def _recommend(results) -> str:
+    """The first solver (``HAND_EYE_METHODS`` order) whose refined cost is within
+    ``SAME_MINIMUM_REL`` of the smallest (``results[m]["cost"]``, inf where invalid)."""
+    low = min(r["cost"] for r in results.values())
+    return next(m for m in results if results[m]["cost"] <= low * (1.0 + SAME_MINIMUM_REL))
 
 
 def calibrate_recording(
@@ -208,6 +224,30 @@ def calibrate_recording(
             "different axes, by 15-30 deg"
         )
     meas = T_C_M if setup == "eye_to_hand" else np.linalg.inv(T_C_M)
+    ahead = None  # the pixel refinement compiles in the background while pose space runs
+    if refine == "pixels" and observations is not None:
+        idx = np.flatnonzero(distinct)
+        ahead = compile_recording_pixels(
+            T_R_E[idx], [observations[i] for i in idx], setup=setup,
+            intrinsics=refine_intrinsics, bootstrap=bootstrap,
+        )  # fmt: skip
+    try:
+        return _calibrate(
+            T_R_E, T_C_M, meas, setup, names, method, tsai_pairs, gate, sources, keep, dropped,
+            group, distinct, observations, K, dist, image_size, refine, refine_intrinsics,
+            bootstrap, seed, consensus_k, floor_t_m, floor_r_rad, min_samples, ahead,
+        )  # fmt: skip
+    finally:
+        if ahead is not None:
+            ahead.join()
+
+
+def _calibrate(T_R_E, T_C_M, meas, setup, names, method, tsai_pairs, gate, sources, keep,
+               dropped, group, distinct, observations, K, dist, image_size, refine,
+               refine_intrinsics, bootstrap, seed, consensus_k, floor_t_m, floor_r_rad,
+               min_samples, ahead):  # fmt: skip
+    """``calibrate_recording`` after its checks: the solvers, the consensus step, the
+    bootstrap, the gate and the pixel refinement (``ahead``: its compile, joined first)."""
 
     def fixed_moving(T_X, T_Y):
         """The solver's (X, Y) of T_meas = X T_R_E Y as (T_R_C, T_E_M) for eye-to-hand,
@@ -218,10 +258,9 @@ def calibrate_recording(
 
     def run_all(keep):
         out = {}
-        for m in HAND_EYE_METHODS:
-            T_X, T_Y, ok, T_Xr, T_Yr, okr = (
-                np.asarray(v) for v in solve(T_R_E[keep], meas[keep], m, tsai_pairs)
-            )
+        every = [np.asarray(v) for v in solve_all(T_R_E[keep], meas[keep], tsai_pairs)]
+        for i, m in enumerate(HAND_EYE_METHODS):
+            T_X, T_Y, ok, T_Xr, T_Yr, okr = (v[i] for v in every)
             dt, dr = residuals(T_R_E[keep], meas[keep], T_Xr, T_Yr)
             dt0, dr0 = residuals(T_R_E[keep], meas[keep], T_X, T_Y)
             out[m] = {
@@ -243,7 +282,7 @@ def calibrate_recording(
     # new sample count compiles the solvers again).
     n_given = int(keep.sum())
     res_all = run_all(keep)
-    best = method or min(res_all, key=lambda m: res_all[m]["cost"])
+    best = method or _recommend(res_all)
     if not np.isfinite(res_all[best]["cost"]):
         raise CalibrationError(
             "no solver gave a valid answer on these samples (each flags data it cannot "
@@ -252,9 +291,12 @@ def calibrate_recording(
         )
     n_consensus = 0
     while True:
-        *_, T_Xr, T_Yr, okr = (
-            np.asarray(v) for v in solve(T_R_E[keep], meas[keep], best, tsai_pairs)
-        )
+        if n_consensus == 0:  # every sample: the solve above
+            T_Xr, T_Yr, okr = (res_all[best][k] for k in ("T_Xr", "T_Yr", "valid_refined"))
+        else:
+            *_, T_Xr, T_Yr, okr = (
+                np.asarray(v) for v in solve(T_R_E[keep], meas[keep], best, tsai_pairs)
+            )
         if not okr:
             raise CalibrationError(f"{best} gave no valid answer on the kept samples")
         dt, dr = residuals(T_R_E[keep], meas[keep], T_Xr, T_Yr)
@@ -343,6 +385,8 @@ def calibrate_recording(
             p["hints"] = hints
             raise ImplausibleCalibration(refusal(problems, hints), cal, hints)
     if refine == "pixels" and observations is not None:
+        if ahead is not None:
+            ahead.join()
         _refine_in_pixels(
             cal, T_R_E, T_C_M, meas, observations, K, dist, distinct, names, n_consensus,
             refine_intrinsics=refine_intrinsics, bootstrap=bootstrap, seed=seed,

@@ -28,6 +28,7 @@ from squeeze_jax.calibration.pixels import (
     CHI2_3DOF_95,
     PARAM_NAMES,
     camera_intervals,
+    compile_ahead,
     interval_width_ratio,
     pad_observations,
     refine_pixels,
@@ -35,7 +36,12 @@ from squeeze_jax.calibration.pixels import (
     widths_disagree,
 )
 
-__all__ = ["PixelRefinementError", "refine_recording_pixels", "ellipsoid"]
+__all__ = [
+    "PixelRefinementError",
+    "compile_recording_pixels",
+    "ellipsoid",
+    "refine_recording_pixels",
+]
 
 _AXES = ("x", "y", "z")
 
@@ -90,6 +96,21 @@ def _recommended(iv, boot, wider: bool) -> dict:
     lo_hi = np.stack([boot.low, boot.high], -1)
     return {"t_m": lo_hi[:3].tolist(), "r_rad": lo_hi[3:].tolist(), "level": 0.95,
             "source": "bootstrap"}  # fmt: skip
+
+
+def compile_recording_pixels(T_R_E, observations, *, setup, intrinsics=False, bootstrap=200):
+    """Start compiling ``refine_recording_pixels``'s fits for these samples in a background
+    thread (``calibration.pixels.compile_ahead``): the fit and the S + ``bootstrap`` refits
+    of its validation. Returns the thread, or None where the samples cannot be padded
+    (``refine_recording_pixels`` then says why)."""
+    if any(o is None for o in observations):
+        return None
+    try:
+        data = pad_observations(list(observations), np.asarray(T_R_E, np.float64))
+    except ValueError:
+        return None
+    S = int(np.asarray(data.sample_mask).shape[0])
+    return compile_ahead(data, setup=setup, intrinsics=intrinsics, batches=(None, S + bootstrap))
 
 
 def refine_recording_pixels(

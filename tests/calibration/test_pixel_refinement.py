@@ -313,11 +313,14 @@ def test_same_bucket_compiles_once(spread, clean):
         fits = _run_batched(sub, data, _noise_draws(sub, data, seed=k))
         assert fits.valid.all()
         assert np.all(fits.rms_per_sample[:, k:] == 0)
+    from squeeze_jax.calibration.pixels.refine import pixel_fits_jit
+
     _fit(clean["eye_to_hand"])
-    before = pr.refine_pixels_unchecked._cache_size()
+    before = pixel_fits_jit._cache_size()
+    assert before >= 1
     for k in (10, 13):
         assert _fit(_head(rec, k)).valid
-    assert pr.refine_pixels_unchecked._cache_size() == before
+    assert pixel_fits_jit._cache_size() == before
 
 
 def test_intrinsics_recover_perturbed_K(clean):

@@ -159,3 +159,57 @@ def test_eye_in_hand_with_a_single_marker_s_four_corners():
     sd = np.sqrt(np.diag(cal.pixels["covariance"]))[:3]
     assert np.all(np.abs(cal.T_fixed[:3, 3] - T[:3, 3]) < 4 * sd)
     np.testing.assert_allclose(cal.T_moving[:3, 3], rec.T_moving[:3, 3], atol=5e-3)
+
+
+# --------------------------------------------------------------------------- speed
+
+
+def test_solve_all_is_every_solver_as_the_library_compiles_it(rec):
+    """``recorded.solve.solve_all`` (the seven closed forms in one program, compiled
+    without LLVM's passes) gives each solver's closed form and refinement as
+    ``hand_eye_unchecked`` / ``refine_unchecked`` under plain ``jax.jit`` (float32, as
+    calibrate_recording runs them)."""
+    import jax.numpy as jnp
+
+    from squeeze_jax.calibration.methods import HAND_EYE_METHODS, hand_eye_unchecked
+    from squeeze_jax.calibration.refinement import refine_unchecked
+    from squeeze_jax.recorded.solve import ROT_SCALE_M, solve_all
+
+    A, B = jnp.asarray(rec.T_R_E, jnp.float32), jnp.asarray(rec.T_C_M, jnp.float32)
+    every = [np.asarray(v) for v in solve_all(A, B)]
+    assert every[0].shape == (len(HAND_EYE_METHODS), 4, 4) and every[2].all() and every[5].all()
+    for i, m in enumerate(HAND_EYE_METHODS):
+        X, Y, ok = hand_eye_unchecked(A, B, method=m)
+        Xr, Yr, okr = refine_unchecked(A, B, X, Y, iters=20, scale=ROT_SCALE_M)
+        for got, want in zip((every[0][i], every[1][i], every[3][i], every[4][i]), (X, Y, Xr, Yr)):
+            np.testing.assert_allclose(got, np.asarray(want), atol=2e-5, err_msg=m)
+
+
+def test_the_recommendation_is_the_first_solver_at_the_smallest_cost():
+    from squeeze_jax.recorded.calibrate import SAME_MINIMUM_REL, _recommend
+
+    c = 0.0108946
+    same = {"tsai": {"cost": c * (1 + 0.5 * SAME_MINIMUM_REL)}, "park": {"cost": c}}
+    assert _recommend(same) == "tsai"  # one minimum, where the LM stopped differs
+    apart = {"tsai": {"cost": c * (1 + 2 * SAME_MINIMUM_REL)}, "park": {"cost": c}}
+    assert _recommend(apart) == "park"
+    assert _recommend({"tsai": {"cost": np.inf}, "park": {"cost": c}}) == "park"
+
+
+def test_the_pixel_fits_compile_ahead_while_pose_space_runs(rec, clean, caplog):
+    """calibrate_recording compiles its pixel fits in a background thread
+    (``compile_recording_pixels``) while the pose-space solvers run: the calling thread
+    then compiles no pixel fit, only the pose-space programs of the new shapes (a
+    bootstrap count not used before in this file: new batched programs in both)."""
+    import logging
+
+    import jax
+
+    with caplog.at_level(logging.WARNING), jax.log_compiles(True):
+        cal = _calibrate(rec, bootstrap=31)
+    compiled = [
+        r.getMessage() for r in caplog.records if "Finished XLA compilation" in r.getMessage()
+    ]
+    assert any("refine_unchecked" in m or "hand_eye_unchecked" in m for m in compiled), compiled
+    assert not any("refine_pixels_unchecked" in m for m in compiled), compiled
+    assert cal.refinement == "pixels" and cal.pixels["bootstrap"]["of"] == 31

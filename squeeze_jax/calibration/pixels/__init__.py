@@ -51,7 +51,7 @@ from squeeze_jax.calibration.pixels.model import (
     predict_with_jacobian,
     retract,
 )
-from squeeze_jax.calibration.pixels.refine import refine_pixels
+from squeeze_jax.calibration.pixels.refine import compile_ahead, refine_pixels
 from squeeze_jax.calibration.pixels.results import LeaveOneOut, PixelBootstrap, PixelFit
 from squeeze_jax.calibration.pixels.solve import refine_pixels_unchecked
 from squeeze_jax.calibration.pixels.uncertainty import (
@@ -96,6 +96,7 @@ __all__ = [
     "refine_and_validate",
     "refine_pixels",
     "refine_pixels_unchecked",
+    "compile_ahead",
     "validate_pixels",
     "widths_disagree",
     # The model's parts, for white-box tests.

@@ -6,6 +6,8 @@ batch of fits in float64 (``run_fits``, ``refits``), the returned distortion's l
 
 from __future__ import annotations
 
+import threading
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,9 +16,12 @@ from squeeze_jax.calibration.pixels.data import PixelData, check_camera, check_i
 from squeeze_jax.calibration.pixels.model import COND_LIMIT, n_params
 from squeeze_jax.calibration.pixels.results import PixelFit
 from squeeze_jax.calibration.pixels.solve import refine_pixels_unchecked
+from squeeze_jax.core.jit import LOOP_EMITTERS, top_level
 
 __all__ = [
     "checked_start",
+    "compile_ahead",
+    "pixel_fits_jit",
     "raise_if_degenerate",
     "refine_pixels",
     "refits",
@@ -107,13 +112,61 @@ def raise_if_degenerate(fit, intrinsics):
         )
 
 
+# ``refine_pixels_unchecked`` as ``run_fits`` compiles it: with XLA's loop emitters it
+# compiles 1.5x faster and runs as fast (core.jit).
+pixel_fits_jit = top_level(
+    refine_pixels_unchecked,
+    LOOP_EMITTERS,
+    ("setup", "intrinsics", "robust", "iters", "irls_rounds"),
+)
+
+
+def compile_ahead(data: PixelData, *, setup: str, batches=(None,), intrinsics: bool = False,
+                  robust: bool = True, fits=((8, 4), (4, 3))) -> threading.Thread:  # fmt: skip
+    """Compile the pixel refinement for ``data``'s shapes in a background thread while
+    the caller does other work (on a CPU a compile takes seconds; XLA releases Python's
+    lock while it compiles). For each ``(iters, irls_rounds)`` of ``fits`` (default:
+    ``refine_pixels``'s and the refits' of ``validation``) and each batch size of
+    ``batches`` (None: one fit; B: a (B, S) batch of sample weights, e.g. S + n for
+    ``validate_pixels``), the program ``run_fits`` will call. Returns the started thread;
+    ``join()`` it before the first fit (a fit started before its compile has finished
+    compiles again). A failure here is ignored: the fit then compiles as usual.
+    """
+    data = PixelData(*data)
+    S = int(np.asarray(data.sample_mask).shape[0])
+    jobs = list(zip(fits, batches)) if len(batches) == len(fits) else None
+    if jobs is None:
+        raise ValueError(f"batches: one per entry of fits ({len(fits)}), got {len(batches)}")
+
+    def f64(*shape):
+        return jax.ShapeDtypeStruct(shape, jnp.float64)
+
+    def work():
+        try:
+            with jax.enable_x64(True):
+                args = [jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype) for x in data[:4]]
+                for (iters, rounds), b in jobs:
+                    W = f64(S) if b is None else f64(int(b), S)
+                    pixel_fits_jit.lower(
+                        *args, W, f64(4, 4), f64(4, 4), f64(3, 3), f64(12),
+                        setup=setup, intrinsics=bool(intrinsics), robust=bool(robust),
+                        iters=int(iters), irls_rounds=int(rounds),
+                    ).compile()  # fmt: skip
+        except Exception:  # noqa: BLE001 - only an optimisation; the fit compiles itself
+            pass
+
+    thread = threading.Thread(target=work, name="compile-pixel-refinement", daemon=True)
+    thread.start()
+    return thread
+
+
 def run_fits(
     data, W, T_fixed, T_moving, K, dist12, setup, intrinsics, robust, iters, irls_rounds
 ) -> PixelFit:
     """``refine_pixels_unchecked`` in float64 on checked numpy input; numpy out (the
     leading dims of ``W`` (..., S) in front)."""
     with jax.enable_x64(True):
-        fits = refine_pixels_unchecked(
+        fits = pixel_fits_jit(
             *(jnp.asarray(x) for x in data[:4]),
             jnp.asarray(W, jnp.float64),
             jnp.asarray(T_fixed),

@@ -30,6 +30,7 @@ import numpy as np
 from squeeze_jax.calibration.pixels.results import PixelBootstrap, PixelFit
 from squeeze_jax.core import se3
 from squeeze_jax.core.checks import check_real, is_concrete
+from squeeze_jax.core.jit import QUICK_COMPILE, top_level
 from squeeze_jax.core.linalg import solve3
 
 __all__ = [
@@ -47,8 +48,10 @@ Z_95 = 1.959963984540054  # scipy.stats.norm.ppf(0.975)
 
 
 def _float64_when_concrete(f):
-    """Run ``f`` in float64 and return numpy when no argument is traced (a user's numpy
-    ``PixelFit``); under ``jit`` / ``vmap`` it follows the input dtype."""
+    """Run ``f`` in float64, as one compiled program, and return numpy when no argument is
+    traced (a user's numpy ``PixelFit``); under ``jit`` / ``vmap`` it follows the input
+    dtype. (Op by op, the ~40 small programs it takes compiled in 2 s.)"""
+    compiled = top_level(f, QUICK_COMPILE)
 
     @functools.wraps(f)
     def wrapped(*args, **kwargs):
@@ -59,7 +62,7 @@ def _float64_when_concrete(f):
                 lambda x: jnp.asarray(x) if isinstance(x, np.ndarray | jax.Array) else x,
                 (args, kwargs),
             )
-            return jax.tree_util.tree_map(np.asarray, f(*args, **kwargs))
+            return jax.tree_util.tree_map(np.asarray, compiled(*args, **kwargs))
 
     return wrapped
 
