@@ -110,7 +110,9 @@ def compile_recording_pixels(T_R_E, observations, *, setup, intrinsics=False, bo
     except ValueError:
         return None
     S = int(np.asarray(data.sample_mask).shape[0])
-    return compile_ahead(data, setup=setup, intrinsics=intrinsics, batches=(None, S + bootstrap))
+    # refine_pixels' fit, and validate_pixels' S + bootstrap refits (validation's defaults)
+    jobs = ((None, 8, 4), (S + bootstrap, 4, 3))
+    return compile_ahead(data, setup=setup, intrinsics=intrinsics, jobs=jobs)
 
 
 def refine_recording_pixels(

@@ -121,22 +121,18 @@ pixel_fits_jit = top_level(
 )
 
 
-def compile_ahead(data: PixelData, *, setup: str, batches=(None,), intrinsics: bool = False,
-                  robust: bool = True, fits=((8, 4), (4, 3))) -> threading.Thread:  # fmt: skip
+def compile_ahead(data: PixelData, *, setup: str, jobs=((None, 8, 4),), intrinsics: bool = False,
+                  robust: bool = True) -> threading.Thread:  # fmt: skip
     """Compile the pixel refinement for ``data``'s shapes in a background thread while
     the caller does other work (on a CPU a compile takes seconds; XLA releases Python's
-    lock while it compiles). For each ``(iters, irls_rounds)`` of ``fits`` (default:
-    ``refine_pixels``'s and the refits' of ``validation``) and each batch size of
-    ``batches`` (None: one fit; B: a (B, S) batch of sample weights, e.g. S + n for
-    ``validate_pixels``), the program ``run_fits`` will call. Returns the started thread;
-    ``join()`` it before the first fit (a fit started before its compile has finished
-    compiles again). A failure here is ignored: the fit then compiles as usual.
+    lock while it compiles). ``jobs``: ``(batch, iters, irls_rounds)`` per program that
+    ``run_fits`` will call, batch None for one fit or B for a (B, S) batch of sample
+    weights (default: ``refine_pixels``'s one fit). Returns the started thread; ``join()``
+    it before the first fit (a fit started before its compile has finished compiles
+    again). A failure here is ignored: the fit then compiles as usual.
     """
     data = PixelData(*data)
     S = int(np.asarray(data.sample_mask).shape[0])
-    jobs = list(zip(fits, batches)) if len(batches) == len(fits) else None
-    if jobs is None:
-        raise ValueError(f"batches: one per entry of fits ({len(fits)}), got {len(batches)}")
 
     def f64(*shape):
         return jax.ShapeDtypeStruct(shape, jnp.float64)
@@ -145,7 +141,7 @@ def compile_ahead(data: PixelData, *, setup: str, batches=(None,), intrinsics: b
         try:
             with jax.enable_x64(True):
                 args = [jax.ShapeDtypeStruct(np.shape(x), jnp.asarray(x).dtype) for x in data[:4]]
-                for (iters, rounds), b in jobs:
+                for b, iters, rounds in jobs:
                     W = f64(S) if b is None else f64(int(b), S)
                     pixel_fits_jit.lower(
                         *args, W, f64(4, 4), f64(4, 4), f64(3, 3), f64(12),
