@@ -23,6 +23,7 @@ from squeeze_jax import calibration, evaluation, recorded, deployment  # isort: 
 # Modules a user reaches as ``sj.<module>`` (se3, stats, sac, sharding, camera, cell,
 # kinematics, sampling, validity), and the functions and types of each layer.
 from squeeze_jax.calibration import OPENCV_TSAI_PAIR_ANGLES, calibrate_multi, hand_eye
+from squeeze_jax.calibration.planning import Plan, PlanError, plan_poses
 from squeeze_jax.calibration.single import calibrate
 from squeeze_jax.core import se3, stats
 from squeeze_jax.core.stats import add_auc, summary
@@ -94,6 +95,9 @@ __all__ = [
     "calibrate_multi",
     "hand_eye",
     "OPENCV_TSAI_PAIR_ANGLES",
+    "plan_poses",
+    "Plan",
+    "PlanError",
     # the environment and agents
     "Env",
     "EnvConfig",

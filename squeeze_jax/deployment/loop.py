@@ -393,7 +393,9 @@ def deploy(
 ) -> DeployResult:
     """Run (or resume) a tuning session on a cell; see the module docstring.
 
-    ``policy``: ``sj.load_policy(DIR)``. ``starts`` (K, 4, 4): one start pose per episode.
+    ``policy``: ``sj.load_policy(DIR)``. ``starts`` (K, 4, 4): one start pose per episode, or
+    a calibration plan (``sj.plan_poses``'s ``Plan``, or the folder ``calibrate.py plan``
+    wrote): its poses in visiting order.
     ``session``: the folder (created; resumed if it holds a session of the same identity,
     ``session.json``). ``scene``: the cell's scene for the estimator (default: the
     policy's cell); frames must be of its ``image_size``. ``calibration``: "single",

@@ -4,6 +4,7 @@ one, an estimate the camera can have seen, and the start poses a session is give
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -107,7 +108,20 @@ def estimate_problem(T_C_E, K, W: int, H: int) -> str | None:
 
 def check_starts(starts) -> np.ndarray:
     """``starts`` as (K, 4, 4) float64 rigid tool poses T_R_E (one 4x4 pose is K = 1), or
-    a ``ValueError`` naming the first that is not one or looks like millimetres."""
+    a ``ValueError`` naming the first that is not one or looks like millimetres.
+
+    A calibration plan is taken as its poses in visiting order: a ``Plan``
+    (``sj.plan_poses``), or a folder, ``plan.json`` or ``plan.yaml`` that
+    ``calibrate.py plan`` wrote."""
+    if isinstance(starts, (str, Path)):
+        from squeeze_jax.calibration.planning.files import read_plan
+
+        try:
+            starts = read_plan(starts)["T_R_E"]
+        except (OSError, KeyError, ValueError) as e:
+            raise ValueError(f"starts: {starts}: not a calibration plan ({e})") from None
+    elif hasattr(starts, "T_R_E") and not isinstance(starts, np.ndarray):
+        starts = starts.T_R_E
     try:
         S = np.asarray(starts, np.float64)
     except (TypeError, ValueError):

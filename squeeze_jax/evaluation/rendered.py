@@ -12,6 +12,7 @@ from squeeze_jax.calibration.single import calibrate_unchecked
 from squeeze_jax.evaluation.rollouts import ACTION_NAMES, Rollout
 from squeeze_jax.perception.render import ARUCO_ID, ImageDetection, RenderError
 from squeeze_jax.rl.env import STOP
+from squeeze_jax.robot.kinematics import fk_unchecked
 
 __all__ = ["rollout"]
 
@@ -31,6 +32,7 @@ def _jitted(env) -> dict:
         "move": jax.jit(jax.vmap(env.move)),
         "moves_all": jax.jit(jax.vmap(jax.vmap(env.move, in_axes=(None, 0)), in_axes=(0, None))),
         "reward_add": jax.jit(jax.vmap(env.reward_add)),
+        "fk": jax.jit(lambda q: fk_unchecked(env.scene, q)),
     }
     while len(_JITTED) >= _JITTED_MAX:
         _JITTED.pop(next(iter(_JITTED)))
@@ -79,6 +81,7 @@ def rollout(
     progress: bool = True,
     sees_state: bool = False,
     oracle: str | None = None,
+    starts=None,
 ):
     """``evaluation.rollout`` with every estimate taken from a rendered image (host loop).
 
@@ -99,6 +102,10 @@ def rollout(
     truth (the gripper's ADD, or the single-pose hand-eye εt) and moves to the best one if
     it beats the current pose, keeping the image it scored (``evaluation.make_oracle`` on
     rendered images; 12 renders per step, so slow).
+
+    ``starts = (q (episodes, n), pose6 (episodes, 6))``: the episodes start at these
+    configurations (a calibration plan's, ``sj.plan_poses``) instead of ``env.reset``'s;
+    ``pose6`` is the commanded pose6 of each (the pose IK reached them for).
     """
     if estimator.scene is not env.scene:
         raise ValueError("estimator: built for another scene than env.scene")
@@ -106,6 +113,20 @@ def rollout(
     k_reset, k_run = jax.random.split(key)
     fns = _jitted(env)
     state, _ = fns["reset"](jax.random.split(k_reset, episodes))
+    if starts is not None:
+        q_s, p_s = (np.asarray(x) for x in starts)
+        if q_s.shape != (episodes, scene.n_joints) or p_s.shape != (episodes, 6):
+            raise ValueError(
+                f"starts: q ({episodes}, {scene.n_joints}) and pose6 ({episodes}, 6), got "
+                f"{q_s.shape} and {p_s.shape}"
+            )
+        q_j = jnp.asarray(q_s, state.q.dtype)
+        state = state.replace(
+            q=q_j,
+            T_R_E=fns["fk"](q_j),
+            pose6_cmd=jnp.asarray(p_s, state.pose6_cmd.dtype),
+            reset_ok=jnp.ones(episodes, bool),
+        )
     observe, move, moves_all = fns["observe"], fns["move"], fns["moves_all"]
     if oracle not in (None, "add", "hand_eye"):
         raise ValueError(f"oracle: None, 'add' or 'hand_eye', got {oracle!r}")

@@ -19,7 +19,14 @@ from squeeze_jax.core.checks import check_int, check_real
 from squeeze_jax.robot import kinematics, validity
 from squeeze_jax.robot.scene import Scene
 
-__all__ = ["PoseRanges", "PAPER_RANGES", "sample_pose6", "InitialPoses", "sample_initial"]
+__all__ = [
+    "PoseRanges",
+    "PAPER_RANGES",
+    "check_ranges",
+    "sample_pose6",
+    "InitialPoses",
+    "sample_initial",
+]
 
 
 class PoseRanges(NamedTuple):
@@ -83,6 +90,21 @@ def sample_one(scene, key, ranges, max_tries, ik_iters, clearance_m, margin_px):
     return InitialPoses(q, T, p, ok, n)
 
 
+def check_ranges(ranges) -> PoseRanges:
+    """``ranges`` as a ``PoseRanges`` of Python floats (hashable: a static argument), or a
+    ``ValueError`` saying what is wrong with it."""
+    try:
+        lo = np.asarray(ranges.low, dtype=float)
+        hi = np.asarray(ranges.high, dtype=float)
+    except (AttributeError, TypeError, ValueError) as e:
+        raise ValueError("ranges: need a PoseRanges of 6 lows and 6 highs") from e
+    if lo.shape != (6,) or hi.shape != (6,) or not np.all(np.isfinite(lo) & np.isfinite(hi)):
+        raise ValueError("ranges: need 6 finite lows and 6 finite highs")
+    if np.any(hi < lo):
+        raise ValueError("ranges: need 6 lows <= 6 highs")
+    return PoseRanges(tuple(float(v) for v in lo), tuple(float(v) for v in hi))
+
+
 def sample_initial(
     scene: Scene,
     key,
@@ -107,15 +129,7 @@ def sample_initial(
     ik_iters = check_int("ik_iters", ik_iters, minimum=1)
     clearance_m = check_real("clearance_m", clearance_m)
     margin_px = check_real("margin_px", margin_px)
-    try:
-        lo = np.asarray(ranges.low, dtype=float)
-        hi = np.asarray(ranges.high, dtype=float)
-    except (AttributeError, TypeError, ValueError) as e:
-        raise ValueError("ranges: need a PoseRanges of 6 lows and 6 highs") from e
-    if lo.shape != (6,) or hi.shape != (6,) or not np.all(np.isfinite(lo) & np.isfinite(hi)):
-        raise ValueError("ranges: need 6 finite lows and 6 finite highs")
-    if np.any(hi < lo):
-        raise ValueError("ranges: need 6 lows <= 6 highs")
+    ranges = check_ranges(ranges)
     keys = jax.random.split(key, n)
     one = lambda k: sample_one(  # noqa: E731
         scene, k, ranges, max_tries, ik_iters, clearance_m, margin_px
