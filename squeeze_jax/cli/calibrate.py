@@ -3,16 +3,22 @@
     python calibrate.py --manifest recording.yaml --out calib/
     python calibrate.py --manifest path/to/industrial_calibration_folder --out calib/
     python calibrate.py --manifest ~/.ros2/easy_handeye2/calibrations/NAME.samples --out calib/
+    python calibrate.py --session sessions/2026-12-16 --out calib/   # sj.deploy's folder
+    python calibrate.py plan --cell cells/gen3_lite.yaml --poses 12 --out plan/
 
 ``--manifest`` is a manifest file (YAML or JSON, schema in
 ``squeeze_jax.recorded.manifest``), a folder in ros-industrial's ``industrial_calibration``
 layout, or easy_handeye2's saved ``.samples`` (``--setup`` if its calibration_type is
-empty). The target is found in each image with OpenCV (ArUco / AprilTag markers, ChArUco
-boards, chessboards), every AX=XB solver runs and is refined, samples inconsistent with the rest are
-dropped (with the reason), a bootstrap gives 95 % intervals, and the recommended solver's
-result is written to ``--out``: ``calibration.json``, ``calibration.yaml``,
-``residuals.png``, with the same numbers printed as a table and the
-``static_transform_publisher`` line a ROS user pastes.
+empty). ``--session`` instead (exactly one of the two) is a live tuning session's folder
+(``sj.deploy(..., session=DIR)``, read by ``squeeze_jax.recorded.from_session``): one
+sample per finished episode at its tuned pose, the intrinsics and the ArUco marker of the
+cell it ran on (``--cell FILE``; default the shipped Gen3 Lite scene), checked against
+the session's ``scene_sha256``. The target is found in each image with OpenCV (ArUco /
+AprilTag markers, ChArUco boards, chessboards), every AX=XB solver runs and is refined,
+samples inconsistent with the rest are dropped (with the reason), a bootstrap gives 95 %
+intervals, and the recommended solver's result is written to ``--out``:
+``calibration.json``, ``calibration.yaml``, ``residuals.png``, with the same numbers
+printed as a table and the ``static_transform_publisher`` line a ROS user pastes.
 
 It never exits 0 with a calibration no correct model would give: a result whose residuals
 are beyond the plausibility gate (``squeeze_jax.recorded.gate.Gate``, docs/handeye.md)
@@ -33,30 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
+from squeeze_jax.cli.args import int_at_least, positive
+
 __all__ = ["main", "parser"]
-
-
-def _positive(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a number, got {s!r}") from None
-    if not (np.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"a finite number > 0, got {s!r}")
-    return v
-
-
-def _int_at_least(lo: int):
-    def parse(s: str) -> int:
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"an integer, got {s!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"an integer >= {lo}, got {v}")
-        return v
-
-    return parse
 
 
 def parser() -> argparse.ArgumentParser:
@@ -66,7 +51,20 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--manifest", required=True, type=Path, help="manifest file or folder")
+    ap.add_argument("--manifest", type=Path, help="manifest file or folder")
+    ap.add_argument(
+        "--session",
+        type=Path,
+        default=None,
+        help="instead of --manifest: a session folder of sj.deploy (session.json, "
+        "steps.jsonl, frames/)",
+    )
+    ap.add_argument(
+        "--cell",
+        default=None,
+        help="with --session: the cell file the session ran on (default: the shipped "
+        "Gen3 Lite scene, that of a policy trained without a cell file)",
+    )
     ap.add_argument("--out", required=True, type=Path, help="output folder")
     ap.add_argument(
         "--setup",
@@ -89,15 +87,15 @@ def parser() -> argparse.ArgumentParser:
         "cv2.calibrateHandEye's tsai, as easy_handeye uses it",
     )
     ap.add_argument(
-        "--bootstrap", type=_int_at_least(20), default=200, help="bootstrap resamples (200; >= 20)"
+        "--bootstrap", type=int_at_least(20), default=200, help="bootstrap resamples (200; >= 20)"
     )
     ap.add_argument(
         "--consensus-k",
-        type=_positive,
+        type=positive,
         default=4.0,
         help="drop a sample beyond median + k * 1.4826 MAD of the others (4; > 0)",
     )
-    ap.add_argument("--seed", type=_int_at_least(0), default=0, help="bootstrap seed")
+    ap.add_argument("--seed", type=int_at_least(0), default=0, help="bootstrap seed")
     ap.add_argument(
         "--refine",
         choices=("pixels", "pose"),
@@ -117,20 +115,20 @@ def parser() -> argparse.ArgumentParser:
     gate = Gate()
     g.add_argument(
         "--max-residual-mm",
-        type=_positive,
+        type=positive,
         default=None,
         help=f"rms translation residual (default: {1e3 * gate.t_m:.0f} mm, or "
         f"{100 * gate.t_rel:.0f} %% of the median camera-target distance if larger)",
     )
     g.add_argument(
         "--max-residual-deg",
-        type=_positive,
+        type=positive,
         default=None,
         help=f"rms rotation residual (default {np.degrees(gate.r_rad):.0f} deg)",
     )
     g.add_argument(
         "--max-reprojection",
-        type=_positive,
+        type=positive,
         default=None,
         metavar="FRACTION",
         help=f"rms reprojection of the target corners through the calibration, as a share of "
@@ -153,8 +151,20 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["plan"]:  # calibrate.py plan --cell FILE --poses N --out DIR
+        from squeeze_jax.cli.plan import main as plan_main
+
+        return plan_main(argv[1:])
     ap = parser()
     args = ap.parse_args(argv)
+    if (args.manifest is None) == (args.session is None):
+        ap.error("give one of --manifest (a recording) and --session (a sj.deploy folder)")
+    if args.cell is not None and args.session is None:
+        ap.error("--cell is only for --session")
+    if args.session is not None and args.setup is not None:
+        ap.error("--setup is only for an easy_handeye2 .samples file")
+    source = args.manifest if args.session is None else args.session
     if not args.no_compile_cache:
         from squeeze_jax.core.compile_cache import enable_compile_cache
 
@@ -166,6 +176,7 @@ def main(argv=None) -> int:
         ManifestError,
         calibrate_manifest,
         from_easy_handeye,
+        from_session,
         load_manifest,
         measure,
     )
@@ -177,8 +188,17 @@ def main(argv=None) -> int:
         write_refused,
     )
 
+    left_out = []
     try:
-        if args.manifest.suffix == ".samples":
+        if args.session is not None:
+            m = from_session(args.session, cell=args.cell)
+            left_out = list(m.left_out)
+            print(f"session {args.session}: {len(m.samples)} tuned poses")
+            for x in left_out:
+                print(f"  left out: episode {x['episode']}: {x['reason']}")
+            for x in m.notes:
+                print(f"  note: {x}")
+        elif args.manifest.suffix == ".samples":
             m = from_easy_handeye(args.manifest, setup=args.setup)
         else:
             if args.setup is not None:
@@ -219,7 +239,7 @@ def main(argv=None) -> int:
         return 2
     except ImplausibleCalibration as e:
         print(f"calibrate.py: error: {e}", file=sys.stderr)
-        write_refused(args.out, refused_document(e, failed=failed, manifest=args.manifest))
+        write_refused(args.out, refused_document(e, failed=failed, manifest=source))
         print(f"wrote {args.out}/refused.json (no calibration)", file=sys.stderr)
         return 3
     except CalibrationError as e:
@@ -257,8 +277,11 @@ def main(argv=None) -> int:
     print(line)
 
     doc = calibration_document(
-        cal, tsai_pairs=args.tsai_pairs, failed=failed, ros=line, manifest=args.manifest
+        cal, tsai_pairs=args.tsai_pairs, failed=failed, ros=line, manifest=source
     )
+    if args.session is not None:
+        doc["session"] = str(args.session)
+        doc["episodes_left_out"] = left_out
     write_calibration(args.out, doc, cal)
     print(f"wrote {args.out}/calibration.json, calibration.yaml and residuals.png")
     return 0

@@ -25,6 +25,8 @@ from squeeze_jax.core import io as sio
 from squeeze_jax.core.schema import Fields, read_text
 from squeeze_jax.deployment.errors import SessionError
 from squeeze_jax.deployment.poses import mat, reach_problem, rigid
+from squeeze_jax.recorded.session import SESSION_VERSION as READER_VERSION
+from squeeze_jax.recorded.session import scene_sha256
 from squeeze_jax.rl.env import NUM_ACTIONS, STOP
 
 __all__ = [
@@ -47,7 +49,8 @@ __all__ = [
 # One logger for the live loop (its package), whichever of its modules warns.
 log = logging.getLogger("squeeze_jax.deployment")
 
-SESSION_VERSION = 2
+# One number for the folder's format, shared with the reader (``recorded.from_session``).
+SESSION_VERSION = READER_VERSION
 # Events that end an episode.
 END = ("stop", "truncated", "aborted", "start_failed")
 
@@ -97,22 +100,6 @@ def describe(x, depth: int = 0):
     return f"{cls.__module__}.{cls.__qualname__}"
 
 
-def _scene_sha(scene) -> str:
-    """The hash of everything the scene holds (arrays and static fields; not the MuJoCo
-    model object, whose effect is in the arrays)."""
-    h = hashlib.sha256()
-    for f in dataclasses.fields(scene):
-        if f.name == "mj_model":
-            continue
-        v = getattr(scene, f.name)
-        h.update(f.name.encode())
-        if isinstance(v, np.ndarray | jax.Array):
-            h.update(_array_sha(v).encode())
-        else:
-            h.update(repr(v).encode())
-    return h.hexdigest()
-
-
 def identity(policy, est_name: str, est, scene, S, spec: dict) -> dict:
     """What makes a session the session it is (``session.json``, less ``session_id``).
 
@@ -135,7 +122,7 @@ def identity(policy, est_name: str, est, scene, S, spec: dict) -> dict:
         "policy_config_sha256": _sha(json.dumps(cfg, sort_keys=True).encode()),
         "estimator": est_name,
         "estimator_sha256": _sha(json.dumps(describe(est), sort_keys=True).encode()),
-        "scene_sha256": _scene_sha(scene),
+        "scene_sha256": scene_sha256(scene),
         "estimator_trained": str(policy.config.env.estimator),
         "max_steps": int(policy.config.env.max_steps),
         **spec,

@@ -2,6 +2,7 @@
 
 ``manifest`` is the format of a recording, read and checked; ``readers`` reads one from
 disk (a manifest file, an ``industrial_calibration`` folder, easy_handeye2's samples);
+``session`` reads a live tuning session's folder (``sj.deploy(..., session=DIR)``) as one;
 ``targets`` finds ArUco markers, ChArUco boards and chessboards with OpenCV; ``measure``
 turns a manifest into arrays (the target found in each image, the samples not used);
 ``screening`` drops duplicates and groups repeated poses; ``solve`` runs one solver and
@@ -27,6 +28,7 @@ from squeeze_jax.recorded.measure import Measurements, measure
 from squeeze_jax.recorded.pixels import PixelRefinementError, refine_recording_pixels
 from squeeze_jax.recorded.readers import from_easy_handeye, from_folder, load_manifest
 from squeeze_jax.recorded.screening import rotation_spread
+from squeeze_jax.recorded.session import SessionManifest, from_session
 from squeeze_jax.recorded.solve import residuals
 from squeeze_jax.recorded.targets import Detection, detect
 
@@ -38,6 +40,8 @@ __all__ = [
     "Sample",
     "from_folder",
     "from_easy_handeye",
+    "from_session",
+    "SessionManifest",
     "load_manifest",
     "Detection",
     "detect",
