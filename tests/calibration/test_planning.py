@@ -31,7 +31,7 @@ from squeeze_jax.calibration.planning import (
     plan_poses,
 )
 from squeeze_jax.calibration.planning import files as plan_files
-from squeeze_jax.calibration.planning.plan import _camera_cov64
+from squeeze_jax.calibration.planning.prediction import camera_cov64 as _camera_cov64
 from squeeze_jax.deployment.poses import check_starts
 
 N_CAND = 512

@@ -6,6 +6,8 @@ program (``plan.yaml``, ``plan.json``) and its preview picture.
 - ``information``: each image's 12x12 block of the refinement's normal matrix;
 - ``greedy``: next-best-view with exchange passes on the camera block;
 - ``order``: a short joint-space visiting order;
+- ``prediction``: the error bar a set of poses predicts (``predict_error``);
+- ``error_model``: per-pose error models (a distilled surrogate's);
 - ``plan``: ``plan_poses`` and the ``Plan`` it returns.
 """
 

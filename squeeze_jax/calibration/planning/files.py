@@ -97,7 +97,7 @@ def read_plan(path) -> dict:
 
 def write_preview(plan, scene, path, *, target=None) -> Path:
     """The preview picture (see the module docstring), written atomically to ``path``."""
-    from squeeze_jax.calibration.planning.plan import default_target
+    from squeeze_jax.calibration.planning.prediction import default_target
 
     plt = pyplot()
     T_E_A, points_A = default_target(scene) if target is None else target

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -46,9 +45,15 @@ import numpy as np
 
 from squeeze_jax.calibration.planning import candidates as C
 from squeeze_jax.calibration.planning import greedy, information, order
+from squeeze_jax.calibration.planning.error_model import surrogate_error_model
+from squeeze_jax.calibration.planning.prediction import (
+    camera_cov64,
+    default_target,
+    error_bar,
+    predict_error,
+)
 from squeeze_jax.core.checks import check_int, check_real
 from squeeze_jax.core.jit import LOOP_EMITTERS, top_level
-from squeeze_jax.estimators.marker import T_M_ARUCO, marker_corners
 from squeeze_jax.robot.sampling import PoseRanges, check_ranges
 
 __all__ = [
@@ -68,8 +73,6 @@ MIN_POSES = 3  # AX=XB needs two motions with distinct rotation axes
 # Below this share of the reachable, collision-free candidates with the target visible,
 # the camera sees too little of the box for a plan to be a choice (the error says so).
 MIN_VISIBLE_FRACTION = 0.02
-CHI2_3_95 = 7.814727903251178  # chi-square quantile, 3 dof, 0.95
-Z_95 = 1.959963984540054
 
 
 class PlanError(ValueError):
@@ -182,13 +185,6 @@ def _check_ranges(ranges) -> PoseRanges:
         raise PlanError(str(e)) from None
 
 
-def default_target(scene) -> tuple[np.ndarray, np.ndarray]:
-    """The cell's ArUco marker: its OpenCV frame A on the tool (``T_E_A``) and its four
-    corners (4, 3) in A."""
-    T_E_M = np.linalg.inv(np.asarray(scene.T_6_E, float)) @ np.asarray(scene.T_6_M, float)
-    return T_E_M @ np.asarray(T_M_ARUCO, float), marker_corners(float(scene.marker_side))
-
-
 def _candidates_program(
     scene,
     key,
@@ -263,27 +259,6 @@ def draw_candidates(
     T_E_A, points_A = jnp.asarray(T_E_A, dtype), jnp.asarray(points_A, dtype)
     cand, _, _ = prog(scene, key, T_E_A, points_A, error_fn=None, **statics)
     return jax.tree_util.tree_map(np.asarray, cand)
-
-
-def surrogate_error_model(path) -> Callable:
-    """An ``error_model`` from a distilled surrogate folder (``distill.py``): the relative
-    error at a pose is the surrogate's predicted position error of the estimate there
-    (``sqrt(|mu_t|^2 + sum sigma_t^2)``, systematic and random) divided by
-    ``(1 - p_invalid)(1 - p_fail)`` (a pose that often fails brings less)."""
-    from squeeze_jax.distill import model as distill_model
-
-    sur = distill_model.load(path)
-
-    def scale(T_R_E, q, T_C_R):
-        out = sur.predict(T_C_R @ T_R_E, q)
-        mu_t = out["mu"][..., 3:]
-        var_t = jnp.sum(jnp.exp(2.0 * out["log_sigma"][..., 3:]), -1)
-        e = jnp.sqrt(jnp.sum(mu_t * mu_t, -1) + var_t)
-        keep = (1.0 - out["p_invalid"]) * (1.0 - out["p_fail"])
-        return e / jnp.maximum(keep, 1e-3)
-
-    scale.folder = str(path)
-    return scale
 
 
 def plan_poses(
@@ -415,7 +390,7 @@ def plan_poses(
 
     # The predicted covariance in float64 from the chosen blocks.
     H = np.asarray(H0, float) + np.sum(np.asarray(A, float)[index] * weight[index, None, None], 0)
-    cov = _camera_cov64(H)
+    cov = camera_cov64(H)
     if not np.all(np.isfinite(cov)) or np.min(np.linalg.eigvalsh(cov)) <= 0:
         raise PlanError(
             "the candidates do not determine the camera (a degenerate set of poses: the box "
@@ -456,58 +431,6 @@ def plan_poses(
         candidates=counts,
         settings=settings,
     )
-
-
-def error_bar(cov) -> dict:
-    """The error bar of a camera covariance (6, 6): ``cov``, ``sd``, ``half_width_95``,
-    ``position_rms_m``, ``position_mean_m`` (200 000 draws, seeded), ``rotation_rms_rad``
-    and ``ellipsoid_95_m`` (semi-axes, largest first), as ``Plan`` holds them."""
-    cov = np.asarray(cov, float)
-    sd = np.sqrt(np.diag(cov))
-    ev = np.clip(np.linalg.eigvalsh(cov[:3, :3])[::-1], 0, None)
-    draws = np.random.default_rng(0).multivariate_normal(np.zeros(3), cov[:3, :3], 200_000)
-    return {
-        "cov": cov,
-        "sd": sd,
-        "half_width_95": Z_95 * sd,
-        "position_rms_m": float(np.sqrt(np.trace(cov[:3, :3]))),
-        "position_mean_m": float(np.mean(np.linalg.norm(draws, axis=1))),
-        "rotation_rms_rad": float(np.sqrt(np.trace(cov[3:, 3:]))),
-        "ellipsoid_95_m": np.sqrt(CHI2_3_95 * ev),
-    }
-
-
-def predict_error(scene, T_R_E, *, sigma_px: float = 0.5, target=None, prior_sd=(1.0, 1.0)):
-    """The error bar (``error_bar``) the pixel refinement predicts for images at tool poses
-    ``T_R_E`` (n, 4, 4) of ``scene``: any set of poses, planned or not, with the plan's
-    model (exact robot poses, Gaussian corners of ``sigma_px`` per coordinate)."""
-    T_R_E = np.asarray(T_R_E, float)
-    if T_R_E.ndim != 3 or T_R_E.shape[1:] != (4, 4) or len(T_R_E) < 1:
-        raise PlanError(f"T_R_E: shape (n, 4, 4), got {T_R_E.shape}")
-    sigma_px = check_real("sigma_px", sigma_px, positive=True)
-    T_E_A, points_A = default_target(scene) if target is None else target
-    dtype = scene.q_low.dtype
-    A = information.image_information_unchecked(
-        scene.T_R_C,
-        scene.K,
-        jnp.asarray(T_R_E, dtype),
-        jnp.asarray(T_E_A, dtype),
-        jnp.asarray(points_A, dtype),
-        jnp.full(len(T_R_E), sigma_px**-2.0, dtype),
-    )
-    H = np.asarray(information.prior_information(*prior_sd, dtype), float)
-    return error_bar(_camera_cov64(H + np.asarray(A, float).sum(0)))
-
-
-def _camera_cov64(H: np.ndarray) -> np.ndarray:
-    d = np.sqrt(np.clip(np.diag(H), 1e-300, None))
-    Hs = H / np.outer(d, d)
-    try:
-        Ci = np.linalg.inv(0.5 * (Hs + Hs.T)) / np.outer(d, d)
-    except np.linalg.LinAlgError:
-        return np.full((6, 6), np.nan)
-    c = Ci[: information.N_CAMERA, : information.N_CAMERA]
-    return 0.5 * (c + c.T)
 
 
 def _counts(cand) -> dict:
