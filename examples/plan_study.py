@@ -1,0 +1,262 @@
+"""The planning study: which poses to calibrate from, on rendered images with the real
+ArUco detector, in the Gen3 Lite and UR5e cells (docs/handeye.md, "Planning the poses").
+
+    python examples/plan_study.py --trials 50 --out docs/figures/plan_study.json
+
+For each cell, each n in ``--poses`` and each trial, four ways of choosing n poses:
+
+- ``random``: n of the valid candidates drawn uniformly in the cell's data box (the same
+  checks as the plan: reachable, collision-free, gripper and target in view);
+- ``random_tuned``: those, each tuned by the cell's agent (a rendered rollout);
+- ``planned``: ``sj.plan_poses`` (2048 candidates, logdet criterion);
+- ``planned_tuned``: the plan, each pose tuned by the agent.
+
+At the n final poses an image is rendered (MuJoCo, the paper's image noise) and the
+marker detected with OpenCV; samples without a detection are dropped. The camera is
+calibrated by every closed form (Tsai, Park, Horaud, Daniilidis, Andreff, Shah, Li;
+``recorded.solve.solve_all``) and by the pixel refinement started from Park's answer;
+the pixel refinement's 95 % intervals are checked against the truth. The predicted error
+bar (``planning.predict_error``) of every set of poses is compared with the achieved
+error; its corner noise is measured first on a pilot set of rendered images at seeds of
+its own (``PILOT_SEED``), never on the study's.
+
+Seeds: trial t of n poses in cell c uses ``fold_in(fold_in(fold_in(PRNGKey(STUDY_SEED),
+c), n), t)``; the study seeds are used by no training run or evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import squeeze_jax as sj
+from squeeze_jax.calibration import HAND_EYE_METHODS
+from squeeze_jax.calibration.pixels import camera_coverage, pad_observations, refine_pixels
+from squeeze_jax.calibration.planning import (
+    default_target,
+    draw_candidates,
+    plan_poses,
+    predict_error,
+)
+from squeeze_jax.core.io import write_json
+from squeeze_jax.evaluation import rendered
+from squeeze_jax.perception.aruco import RenderedMarker, true_marker_corners_px
+from squeeze_jax.recorded.solve import solve_all
+from squeeze_jax.rl.env import make_env
+
+CELLS = {"gen3_lite": "models/distilled/marker/agent", "ur5e": "models/ur5e_marker"}
+WAYS = ("random", "random_tuned", "planned", "planned_tuned")
+STUDY_SEED = 7_300_000
+PILOT_SEED = 7_200_000
+N_CANDIDATES = 2048
+
+
+def _candidates_fn(scene, ranges):
+    return lambda key: draw_candidates(scene, key, N_CANDIDATES, ranges)
+
+
+def _random(draw, key, n):
+    c = draw(key)
+    idx = np.flatnonzero(np.asarray(c.valid))[:n]
+    return np.asarray(c.q)[idx], np.asarray(c.pose6)[idx]
+
+
+def _images(est, key, q):
+    """Detections at configurations q: (T_C_A (k, 4, 4), corners (k, 4, 2), valid (k,))."""
+    T_C_A, uv, ok = [], [], []
+    inv_A_E = np.linalg.inv(est.T_A_E)
+    for i, k in enumerate(jax.random.split(key, len(q))):
+        _, det = est.estimate_one(k, q[i])
+        ok.append(bool(det.valid))
+        T_C_A.append(det.T_C_E @ inv_A_E if det.valid else np.eye(4))
+        uv.append(np.asarray(det.uv, float) if det.valid else np.zeros((4, 2)))
+    return np.asarray(T_C_A), np.asarray(uv), np.asarray(ok)
+
+
+def pilot_sigma(scene, est, draw, n=64):
+    """Corner noise of the rendered detector (px per coordinate, after removing each
+    image's mean offset, which the refinement's target pose absorbs), on pilot seeds."""
+    q, _ = _random(draw, jax.random.PRNGKey(PILOT_SEED), n)
+    _, uv, ok = _images(est, jax.random.PRNGKey(PILOT_SEED + 1), q)
+    true_uv, _ = true_marker_corners_px(scene, jnp.asarray(q, jnp.float32))
+    r = (uv - true_uv)[ok]
+    r = r - r.mean(axis=1, keepdims=True)
+    return float(np.sqrt(np.sum(r**2) / (r.size - 2 * len(r))))
+
+
+def calibrate_trial(scene, est, T_R_E, T_C_A, uv, ok):
+    """Every closed form and the pixel refinement on the valid samples; camera errors."""
+    T_R_C_true = np.asarray(scene.T_R_C, float)
+    T_R_E, T_C_A, uv = T_R_E[ok], T_C_A[ok], uv[ok]
+    out = {"samples": int(ok.sum())}
+    if ok.sum() < 3:
+        return out
+    T_C_R, T_E_M, valid, *_ = (np.asarray(x) for x in solve_all(T_R_E, T_C_A))
+    for i, m in enumerate(HAND_EYE_METHODS):
+        if not valid[i]:
+            continue
+        T_R_C = np.linalg.inv(T_C_R[i])
+        dR = T_R_C[:3, :3].T @ T_R_C_true[:3, :3]
+        out[m] = (
+            float(np.linalg.norm(T_R_C[:3, 3] - T_R_C_true[:3, 3])),
+            float(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))),
+        )
+    i = list(HAND_EYE_METHODS).index("park")
+    _, pts = default_target(scene)
+    data = pad_observations([(pts, u) for u in uv], T_R_E, T_C_M=T_C_A)
+    fit = refine_pixels(
+        data, np.linalg.inv(T_C_R[i]), T_E_M[i], np.asarray(scene.K, float), setup="eye_to_hand"
+    )
+    if bool(fit.valid):
+        T_R_C = np.asarray(fit.T_fixed)
+        dR = T_R_C[:3, :3].T @ T_R_C_true[:3, :3]
+        inside, _, ell = camera_coverage(fit, T_R_C_true)
+        out["pixels"] = (
+            float(np.linalg.norm(T_R_C[:3, 3] - T_R_C_true[:3, 3])),
+            float(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))),
+        )
+        out["pixels_inside"] = np.asarray(inside).astype(bool).tolist()
+        out["pixels_ellipsoid"] = np.asarray(ell).astype(bool).tolist()
+        out["pixels_sigma_px"] = float(fit.sigma_px)
+    return out
+
+
+def run_cell(ci, name, policy_dir, ns, trials, progress):
+    policy = sj.load_policy(policy_dir)
+    env = make_env(policy.config.env)
+    scene = env.scene
+    cell = sj.load_cell(
+        Path(policy_dir) / "cell.yaml" if (Path(policy_dir) / "cell.yaml").exists() else name
+    )
+    ranges = cell.data_ranges
+    est = RenderedMarker(scene, strict=True)
+    draw = _candidates_fn(scene, ranges)
+    sigma = pilot_sigma(scene, est, draw)
+    print(f"{name}: pilot corner noise {sigma:.3f} px per coordinate", flush=True)
+    sets = []  # (n, trial, way, q, pose6)
+    t0 = time.time()
+    for n in ns:
+        for t in range(trials):
+            key = jax.random.fold_in(
+                jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED), ci), n), t
+            )
+            k_r, k_p = jax.random.split(key)
+            q, p6 = _random(draw, k_r, n)
+            sets.append((n, t, "random", q, p6))
+            plan = plan_poses(scene, n, key=k_p, ranges=ranges, sigma_px=sigma)
+            sets.append((n, t, "planned", plan.q, plan.pose6))
+    print(f"{name}: {len(sets)} sets drawn and planned in {time.time() - t0:.0f} s", flush=True)
+    # One rendered rollout tunes every start of every set.
+    q_all = np.concatenate([s[3] for s in sets])
+    p_all = np.concatenate([s[4] for s in sets])
+    ro = rendered.rollout(
+        env,
+        lambda o, k: policy.act(o, k, True),
+        jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED + 1), ci),
+        len(q_all),
+        est,
+        progress=progress,
+        starts=(q_all, p_all),
+    )
+    q_final = np.asarray(ro.final.q, float)
+    results = []
+    at = 0
+    for j, (n, t, way, q, _) in enumerate(sets):
+        qs = {way: q, way + "_tuned": q_final[at : at + len(q)]}
+        at += len(q)
+        for w, qq in qs.items():
+            T_R_E = np.asarray(sj.fk(scene, jnp.asarray(qq, jnp.float32)), float)
+            k_img = jax.random.fold_in(
+                jax.random.PRNGKey(STUDY_SEED + 2), ci * 10**6 + j * 2 + (w != way)
+            )
+            T_C_A, uv, ok = _images(est, k_img, qq)
+            r = calibrate_trial(scene, est, T_R_E, T_C_A, uv, ok)
+            r.update(cell=name, n=n, trial=t, way=w)
+            r["predicted_mean_m"] = (
+                predict_error(scene, T_R_E[ok], sigma_px=sigma)["position_mean_m"]
+                if ok.sum() >= 3
+                else None
+            )
+            results.append(r)
+    return {"sigma_px": sigma, "results": results}
+
+
+def summarise(all_results) -> list[dict]:
+    rows = []
+    keys = sorted(
+        {(r["cell"], r["n"], r["way"]) for r in all_results},
+        key=lambda k: (k[0], k[1], WAYS.index(k[2])),
+    )
+    for cell, n, way in keys:
+        rs = [r for r in all_results if (r["cell"], r["n"], r["way"]) == (cell, n, way)]
+        row = {"cell": cell, "n": n, "way": way, "trials": len(rs)}
+        for m in (*HAND_EYE_METHODS, "pixels"):
+            e = np.array([r[m] for r in rs if m in r])
+            row[m] = (
+                None
+                if len(e) == 0
+                else {
+                    "mean_mm": float(1e3 * e[:, 0].mean()),
+                    "mean_deg": float(np.degrees(e[:, 1]).mean()),
+                    "solved": int(len(e)),
+                }
+            )
+        ins = np.array([r["pixels_inside"] for r in rs if "pixels_inside" in r])
+        ell = np.array([r["pixels_ellipsoid"] for r in rs if "pixels_ellipsoid" in r])
+        if len(ins):
+            row["coverage_per_axis"] = (100 * ins.mean(0)).round(1).tolist()
+            row["coverage_ellipsoid"] = (100 * ell.mean(0)).round(1).tolist()
+        pred = np.array(
+            [r["predicted_mean_m"] for r in rs if r.get("predicted_mean_m") and "pixels" in r]
+        )
+        ach = np.array([r["pixels"][0] for r in rs if r.get("predicted_mean_m") and "pixels" in r])
+        if len(pred):
+            row["predicted_mean_mm"] = float(1e3 * pred.mean())
+            row["achieved_over_predicted"] = float(ach.mean() / pred.mean())
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--trials", type=int, default=50)
+    ap.add_argument("--poses", type=int, nargs="+", default=[5, 8, 12, 20])
+    ap.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
+    ap.add_argument("--out", type=Path, default=Path("docs/figures/plan_study.json"))
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    t0 = time.time()
+    doc = {"command": "python examples/plan_study.py " + " ".join(argv or []), "cells": {}}
+    all_results = []
+    for ci, name in enumerate(args.cells):
+        res = run_cell(ci, name, CELLS[name], args.poses, args.trials, not args.no_progress)
+        doc["cells"][name] = {"sigma_px": res["sigma_px"], "policy": CELLS[name]}
+        all_results += res["results"]
+        doc["summary"] = summarise(all_results)
+        doc["results"] = all_results
+        doc["seconds"] = time.time() - t0
+        write_json(args.out, doc)
+    for row in doc["summary"]:
+        px = row["pixels"]
+        best = min((m for m in HAND_EYE_METHODS if row[m]), key=lambda m: row[m]["mean_mm"])
+        tsai = row["tsai"]["mean_mm"] if row["tsai"] else float("nan")
+        print(
+            f"{row['cell']:10s} n={row['n']:2d} {row['way']:14s} pixels "
+            f"{px['mean_mm'] if px else float('nan'):6.2f} mm  best closed form {best} "
+            f"{row[best]['mean_mm']:6.2f} mm  tsai {tsai:6.2f} mm  "
+            f"coverage {row.get('coverage_per_axis')} ell {row.get('coverage_ellipsoid')} "
+            f"achieved/predicted {row.get('achieved_over_predicted', float('nan')):.2f}"
+        )
+    print(f"wrote {args.out} in {time.time() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
