@@ -17,8 +17,8 @@ calibrated by every closed form (Tsai, Park, Horaud, Daniilidis, Andreff, Shah, 
 ``recorded.solve.solve_all``) and by the pixel refinement started from Park's answer;
 the pixel refinement's 95 % intervals are checked against the truth. The predicted error
 bar (``planning.predict_error``) of every set of poses is compared with the achieved
-error; its corner noise is measured first on a pilot set of rendered images at seeds of
-its own (``PILOT_SEED``), never on the study's.
+error; its corner noise is the pixel refinement's ``sigma_px`` on a pilot set of 64
+rendered images at seeds of its own (``PILOT_SEED``), never the study's.
 
 Seeds: trial t of n poses in cell c uses ``fold_in(fold_in(fold_in(PRNGKey(STUDY_SEED),
 c), n), t)``; the study seeds are used by no training run or evaluation.
@@ -45,7 +45,7 @@ from squeeze_jax.calibration.planning import (
 )
 from squeeze_jax.core.io import write_json
 from squeeze_jax.evaluation import rendered
-from squeeze_jax.perception.aruco import RenderedMarker, true_marker_corners_px
+from squeeze_jax.perception.aruco import RenderedMarker
 from squeeze_jax.recorded.solve import solve_all
 from squeeze_jax.rl.env import make_env
 
@@ -79,14 +79,18 @@ def _images(est, key, q):
 
 
 def pilot_sigma(scene, est, draw, n=64):
-    """Corner noise of the rendered detector (px per coordinate, after removing each
-    image's mean offset, which the refinement's target pose absorbs), on pilot seeds."""
+    """The corner noise (px per coordinate) of the rendered detector as the pixel
+    refinement sees it: its ``sigma_px`` fitted on a pilot set of n images at random valid
+    poses, seeds of its own (the systematic part that the fitted marker pose absorbs is
+    not noise, so comparing with the nominal corners would overstate it)."""
     q, _ = _random(draw, jax.random.PRNGKey(PILOT_SEED), n)
-    _, uv, ok = _images(est, jax.random.PRNGKey(PILOT_SEED + 1), q)
-    true_uv, _ = true_marker_corners_px(scene, jnp.asarray(q, jnp.float32))
-    r = (uv - true_uv)[ok]
-    r = r - r.mean(axis=1, keepdims=True)
-    return float(np.sqrt(np.sum(r**2) / (r.size - 2 * len(r))))
+    T_C_A, uv, ok = _images(est, jax.random.PRNGKey(PILOT_SEED + 1), q)
+    T_R_E = np.asarray(sj.fk(scene, jnp.asarray(q, jnp.float32)), float)[ok]
+    T_E_A, pts = default_target(scene)
+    data = pad_observations([(pts, u) for u in uv[ok]], T_R_E, T_C_M=T_C_A[ok])
+    K = np.asarray(scene.K, float)
+    fit = refine_pixels(data, np.asarray(scene.T_R_C, float), T_E_A, K, setup="eye_to_hand")
+    return float(fit.sigma_px)
 
 
 def calibrate_trial(scene, est, T_R_E, T_C_A, uv, ok):

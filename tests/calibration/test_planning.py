@@ -11,6 +11,7 @@ One candidate set (``N_CAND``) is compiled once for the module; the plans reuse 
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import cv2
 import jax
@@ -292,3 +293,23 @@ def test_calibrate_py_plan_writes_the_plan(tmp_path, capsys):
     )
     assert rc == 2
     assert "candidates are valid" in capsys.readouterr().err
+
+
+def test_a_distilled_surrogate_weighs_the_poses(cell):
+    """With the shipped marker surrogate as the error model, every pose's information is
+    divided by its predicted error squared: the plan's error bar changes, and the
+    per-candidate weights are not all alike (they would be for a constant model)."""
+    from squeeze_jax.calibration.planning import surrogate_error_model
+
+    folder = str(Path(__file__).resolve().parents[2] / "models" / "distilled" / "marker")
+    scale = surrogate_error_model(folder)
+    cand = draw_candidates(cell.scene, jax.random.PRNGKey(7), N_CAND, cell.data_ranges)
+    s = np.asarray(scale(jnp.asarray(cand.T_R_E), jnp.asarray(cand.q), cell.scene.T_C_R))
+    s = s[cand.valid]
+    assert np.all(np.isfinite(s)) and np.all(s > 0)
+    assert s.std() / np.median(s) > 0.05
+    key = jax.random.PRNGKey(7)
+    plain = plan_poses(cell, N_POSES, key=key, n_candidates=N_CAND)
+    weighted = plan_poses(cell, N_POSES, key=key, n_candidates=N_CAND, error_model=folder)
+    assert weighted.settings["error_model"] == folder
+    assert not np.allclose(weighted.cov, plain.cov)
