@@ -8,7 +8,9 @@ For each cell, each n in ``--poses`` and each trial, four ways of choosing n pos
 - ``random``: n of the valid candidates drawn uniformly in the cell's data box (the same
   checks as the plan: reachable, collision-free, gripper and target in view);
 - ``random_tuned``: those, each tuned by the cell's agent (a rendered rollout);
-- ``planned``: ``sj.plan_poses`` (2048 candidates, logdet criterion);
+- ``planned``: ``sj.plan_poses`` (2048 candidates, logdet criterion; in the Gen3 Lite
+  cell with the distilled marker surrogate as its per-pose error model, ``SURROGATES``,
+  unless ``--no-surrogate``);
 - ``planned_tuned``: the plan, each pose tuned by the agent.
 
 At the n final poses an image is rendered (MuJoCo, the paper's image noise) and the
@@ -20,13 +22,18 @@ bar (``planning.predict_error``) of every set of poses is compared with the achi
 error; its corner noise is the pixel refinement's ``sigma_px`` on a pilot set of 64
 rendered images at seeds of its own (``PILOT_SEED``), never the study's.
 
-Seeds: trial t of n poses in cell c uses ``fold_in(fold_in(fold_in(PRNGKey(STUDY_SEED),
-c), n), t)``; the study seeds are used by no training run or evaluation.
+Seeds: trial t of n poses in cell c (its index in ``CELLS``) uses
+``fold_in(fold_in(fold_in(PRNGKey(STUDY_SEED), c), n), t)``; the study seeds are used by no
+training run or evaluation. The JSON is rewritten after each n of each cell, so an
+interrupted study keeps what it finished; each cell may run in its own process
+(``--cells ur5e --out ...``) and ``--merge`` joins their files.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 import time
 from pathlib import Path
 
@@ -50,6 +57,9 @@ from squeeze_jax.recorded.solve import solve_all
 from squeeze_jax.rl.env import make_env
 
 CELLS = {"gen3_lite": "models/distilled/marker/agent", "ur5e": "models/ur5e_marker"}
+# The planner's per-pose error model where a surrogate of the cell's own rendered marker
+# pipeline exists (the Gen3 Lite's; the UR5e has none: its plan uses the pixel model alone).
+SURROGATES = {"gen3_lite": "models/distilled/marker", "ur5e": None}
 WAYS = ("random", "random_tuned", "planned", "planned_tuned")
 STUDY_SEED = 7_300_000
 PILOT_SEED = 7_200_000
@@ -130,7 +140,9 @@ def calibrate_trial(scene, est, T_R_E, T_C_A, uv, ok):
     return out
 
 
-def run_cell(ci, name, policy_dir, ns, trials, progress):
+def run_cell(name, policy_dir, ns, trials, progress, surrogate=None):
+    """Yields ``(sigma_px, results)`` after each n (the study is written as it goes)."""
+    ci = list(CELLS).index(name)  # the cell's seed stream, whichever cells run
     policy = sj.load_policy(policy_dir)
     env = make_env(policy.config.env)
     scene = env.scene
@@ -142,52 +154,56 @@ def run_cell(ci, name, policy_dir, ns, trials, progress):
     draw = _candidates_fn(scene, ranges)
     sigma = pilot_sigma(scene, est, draw)
     print(f"{name}: pilot corner noise {sigma:.3f} px per coordinate", flush=True)
-    sets = []  # (n, trial, way, q, pose6)
-    t0 = time.time()
     for n in ns:
+        sets = []  # (trial, way, q, pose6)
+        t0 = time.time()
         for t in range(trials):
             key = jax.random.fold_in(
                 jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED), ci), n), t
             )
             k_r, k_p = jax.random.split(key)
             q, p6 = _random(draw, k_r, n)
-            sets.append((n, t, "random", q, p6))
-            plan = plan_poses(scene, n, key=k_p, ranges=ranges, sigma_px=sigma)
-            sets.append((n, t, "planned", plan.q, plan.pose6))
-    print(f"{name}: {len(sets)} sets drawn and planned in {time.time() - t0:.0f} s", flush=True)
-    # One rendered rollout tunes every start of every set.
-    q_all = np.concatenate([s[3] for s in sets])
-    p_all = np.concatenate([s[4] for s in sets])
-    ro = rendered.rollout(
-        env,
-        lambda o, k: policy.act(o, k, True),
-        jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED + 1), ci),
-        len(q_all),
-        est,
-        progress=progress,
-        starts=(q_all, p_all),
-    )
-    q_final = np.asarray(ro.final.q, float)
-    results = []
-    at = 0
-    for j, (n, t, way, q, _) in enumerate(sets):
-        qs = {way: q, way + "_tuned": q_final[at : at + len(q)]}
-        at += len(q)
-        for w, qq in qs.items():
-            T_R_E = np.asarray(sj.fk(scene, jnp.asarray(qq, jnp.float32)), float)
-            k_img = jax.random.fold_in(
-                jax.random.PRNGKey(STUDY_SEED + 2), ci * 10**6 + j * 2 + (w != way)
+            sets.append((t, "random", q, p6))
+            plan = plan_poses(
+                scene, n, key=k_p, ranges=ranges, sigma_px=sigma, error_model=surrogate
             )
-            T_C_A, uv, ok = _images(est, k_img, qq)
-            r = calibrate_trial(scene, est, T_R_E, T_C_A, uv, ok)
-            r.update(cell=name, n=n, trial=t, way=w)
-            r["predicted_mean_m"] = (
-                predict_error(scene, T_R_E[ok], sigma_px=sigma)["position_mean_m"]
-                if ok.sum() >= 3
-                else None
-            )
-            results.append(r)
-    return {"sigma_px": sigma, "results": results}
+            sets.append((t, "planned", plan.q, plan.pose6))
+        print(f"{name} n={n}: {len(sets)} sets in {time.time() - t0:.0f} s", flush=True)
+        # One rendered rollout tunes every start of every set of this n.
+        q_all = np.concatenate([s[2] for s in sets])
+        p_all = np.concatenate([s[3] for s in sets])
+        ro = rendered.rollout(
+            env,
+            lambda o, k: policy.act(o, k, True),
+            jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED + 1), ci), n),
+            len(q_all),
+            est,
+            progress=progress,
+            starts=(q_all, p_all),
+        )
+        q_final = np.asarray(ro.final.q, float)
+        results = []
+        at = 0
+        for j, (t, way, q, _) in enumerate(sets):
+            qs = {way: q, way + "_tuned": q_final[at : at + len(q)]}
+            at += len(q)
+            for w, qq in qs.items():
+                T_R_E = np.asarray(sj.fk(scene, jnp.asarray(qq, jnp.float32)), float)
+                k_img = jax.random.fold_in(
+                    jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED + 2), ci * 100 + n),
+                    j * 2 + (w != way),
+                )
+                T_C_A, uv, ok = _images(est, k_img, qq)
+                r = calibrate_trial(scene, est, T_R_E, T_C_A, uv, ok)
+                r.update(cell=name, n=n, trial=t, way=w)
+                r["predicted_mean_m"] = (
+                    predict_error(scene, T_R_E[ok], sigma_px=sigma)["position_mean_m"]
+                    if ok.sum() >= 3
+                    else None
+                )
+                results.append(r)
+        print(f"{name} n={n}: done in {time.time() - t0:.0f} s", flush=True)
+        yield sigma, results
 
 
 def summarise(all_results) -> list[dict]:
@@ -226,6 +242,46 @@ def summarise(all_results) -> list[dict]:
     return rows
 
 
+def print_table(summary) -> None:
+    for row in summary:
+        px = row["pixels"]
+        solved = [m for m in HAND_EYE_METHODS if row[m]]
+        best = min(solved, key=lambda m: row[m]["mean_mm"]) if solved else None
+        closed = (
+            f"best closed form {best} {row[best]['mean_mm']:6.2f} mm" if best else "no closed form"
+        )
+        mm, deg = (px["mean_mm"], px["mean_deg"]) if px else (float("nan"), float("nan"))
+        cov, ell = row.get("coverage_per_axis"), row.get("coverage_ellipsoid")
+        ratio = row.get("achieved_over_predicted", float("nan"))
+        print(
+            f"{row['cell']:10s} n={row['n']:2d} {row['way']:14s} pixels {mm:6.2f} mm "
+            f"{deg:5.3f} deg  {closed}  coverage {cov} ell {ell} achieved/predicted {ratio:.2f}"
+        )
+
+
+def plot(summary, path) -> None:
+    """Mean camera position error of the pixel refinement against n, one panel per cell."""
+    from squeeze_jax.core.plotting import pyplot, save_figure
+
+    plt = pyplot()
+    cells = sorted({r["cell"] for r in summary})
+    fig, axes = plt.subplots(1, len(cells), figsize=(5.5 * len(cells), 4), squeeze=False)
+    for ax, cell in zip(axes[0], cells, strict=True):
+        for way in WAYS:
+            rows = [r for r in summary if r["cell"] == cell and r["way"] == way and r["pixels"]]
+            if rows:
+                ax.plot(
+                    [r["n"] for r in rows], [r["pixels"]["mean_mm"] for r in rows], "o-", label=way
+                )
+        ax.set_title(f"{cell}: pixel refinement, rendered images")
+        ax.set_xlabel("poses n")
+        ax.set_ylabel("mean camera position error (mm)")
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, close=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -235,29 +291,44 @@ def main(argv=None) -> int:
     ap.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
     ap.add_argument("--out", type=Path, default=Path("docs/figures/plan_study.json"))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument(
+        "--no-surrogate", action="store_true", help="plan with the pixel model alone everywhere"
+    )
+    ap.add_argument(
+        "--merge", type=Path, nargs="+", default=None, help="join these study files into --out"
+    )
     args = ap.parse_args(argv)
     t0 = time.time()
-    doc = {"command": "python examples/plan_study.py " + " ".join(argv or []), "cells": {}}
-    all_results = []
-    for ci, name in enumerate(args.cells):
-        res = run_cell(ci, name, CELLS[name], args.poses, args.trials, not args.no_progress)
-        doc["cells"][name] = {"sigma_px": res["sigma_px"], "policy": CELLS[name]}
-        all_results += res["results"]
-        doc["summary"] = summarise(all_results)
-        doc["results"] = all_results
-        doc["seconds"] = time.time() - t0
+    if args.merge:
+        docs = [json.loads(p.read_text()) for p in args.merge]
+        doc = {
+            "command": " + ".join(d["command"] for d in docs),
+            "cells": {k: v for d in docs for k, v in d["cells"].items()},
+            "results": [r for d in docs for r in d["results"]],
+            "seconds": sum(d["seconds"] for d in docs),
+        }
+        doc["summary"] = summarise(doc["results"])
         write_json(args.out, doc)
-    for row in doc["summary"]:
-        px = row["pixels"]
-        best = min((m for m in HAND_EYE_METHODS if row[m]), key=lambda m: row[m]["mean_mm"])
-        tsai = row["tsai"]["mean_mm"] if row["tsai"] else float("nan")
-        print(
-            f"{row['cell']:10s} n={row['n']:2d} {row['way']:14s} pixels "
-            f"{px['mean_mm'] if px else float('nan'):6.2f} mm  best closed form {best} "
-            f"{row[best]['mean_mm']:6.2f} mm  tsai {tsai:6.2f} mm  "
-            f"coverage {row.get('coverage_per_axis')} ell {row.get('coverage_ellipsoid')} "
-            f"achieved/predicted {row.get('achieved_over_predicted', float('nan')):.2f}"
-        )
+        plot(doc["summary"], args.out.with_suffix(".png"))
+        print_table(doc["summary"])
+        print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+        return 0
+    cmd = sys.argv[1:] if argv is None else list(argv)
+    doc = {"command": "python examples/plan_study.py " + " ".join(cmd), "cells": {}}
+    all_results = []
+    for name in args.cells:
+        sur = None if args.no_surrogate else SURROGATES[name]
+        for sigma, results in run_cell(
+            name, CELLS[name], args.poses, args.trials, not args.no_progress, sur
+        ):
+            doc["cells"][name] = {"sigma_px": sigma, "policy": CELLS[name], "error_model": sur}
+            all_results += results
+            doc["summary"] = summarise(all_results)
+            doc["results"] = all_results
+            doc["seconds"] = time.time() - t0
+            write_json(args.out, doc)
+    print_table(doc["summary"])
+    plot(doc["summary"], args.out.with_suffix(".png"))
     print(f"wrote {args.out} in {time.time() - t0:.0f} s")
     return 0
 

@@ -6,7 +6,9 @@ relative error ``plan_poses`` divides each pose's information by (squared).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
+from pathlib import Path
 
 import jax.numpy as jnp
 
@@ -14,6 +16,13 @@ __all__ = ["surrogate_error_model"]
 
 
 def surrogate_error_model(path) -> Callable:
+    """See ``_surrogate_error_model``; one function per folder, so that a plan compiled
+    for it is reused."""
+    return _surrogate_error_model(str(Path(path).resolve()))
+
+
+@functools.lru_cache(maxsize=8)
+def _surrogate_error_model(path: str) -> Callable:
     """An ``error_model`` from a distilled surrogate folder (``distill.py``): the relative
     error at a pose is the surrogate's predicted position error of the estimate there
     (``sqrt(|mu_t|^2 + sum sigma_t^2)``, systematic and random) divided by
@@ -31,4 +40,5 @@ def surrogate_error_model(path) -> Callable:
         return e / jnp.maximum(keep, 1e-3)
 
     scale.folder = str(path)
+    scale.uses_camera = True  # called as scale(T_R_E, q, T_C_R)
     return scale

@@ -213,7 +213,12 @@ def _candidates_program(
         max_view_cos=max_view_cos,
         min_side_px=min_side_px,
     )
-    scale = jnp.ones(n, T_E_A.dtype) if error_fn is None else error_fn(cand.T_R_E, cand.q)
+    if error_fn is None:
+        scale = jnp.ones(n, T_E_A.dtype)
+    elif getattr(error_fn, "uses_camera", False):  # a surrogate: it reads T_C_E
+        scale = error_fn(cand.T_R_E, cand.q, scene.T_C_R)
+    else:
+        scale = error_fn(cand.T_R_E, cand.q)
     A = information.image_information_unchecked(
         scene.T_R_C, scene.K, cand.T_R_E, T_E_A, points_A, jnp.ones(n, T_E_A.dtype)
     )
@@ -345,12 +350,7 @@ def plan_poses(
     dtype = scene.q_low.dtype
     T_E_A_j = jnp.asarray(T_E_A, dtype)
     points_j = jnp.asarray(points_A, dtype)
-    if error_model is None:
-        error_fn = None
-    elif surrogate is not None:
-        error_fn = lambda T, q: error_model(T, q, scene.T_C_R)  # noqa: E731
-    else:
-        error_fn = error_model
+    error_fn = error_model
     statics = dict(
         n=n_candidates,
         ranges=ranges,
@@ -363,8 +363,8 @@ def plan_poses(
     if error_fn is None:
         prog = _compiled("candidates", _candidates_program, ("error_fn", *statics))
         cand, A, scale = prog(scene, key, T_E_A_j, points_j, error_fn=None, **statics)
-    else:  # a user's function: compiled for it, not cached across calls
-        prog = jax.jit(_candidates_program, static_argnames=("error_fn", *statics))
+    else:  # compiled once per error function (a surrogate's is cached by its folder)
+        prog = _compiled("candidates_with_error", _candidates_program, ("error_fn", *statics))
         cand, A, scale = prog(scene, key, T_E_A_j, points_j, error_fn=error_fn, **statics)
     cand = jax.tree_util.tree_map(np.asarray, cand)
     counts = _counts(cand)
