@@ -259,6 +259,36 @@ def print_table(summary) -> None:
         )
 
 
+def markdown_table(summary) -> str:
+    """The docs' table: per cell, n and way, the mean camera position error (mm) of each
+    solver and of the pixel refinement, its coverage and achieved / predicted error."""
+    heads = [
+        "cell",
+        "n",
+        "poses",
+        *HAND_EYE_METHODS,
+        "pixels mm",
+        "pixels °",
+        "per-axis coverage %",
+        "ellipsoid %",
+        "achieved / predicted",
+    ]
+    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+    for row in summary:
+        px = row["pixels"]
+        cells = [row["cell"], str(row["n"]), row["way"].replace("_", " ")]
+        cells += [f"{row[m]['mean_mm']:.1f}" if row[m] else "-" for m in HAND_EYE_METHODS]
+        cells += [f"{px['mean_mm']:.2f}", f"{px['mean_deg']:.3f}"] if px else ["-", "-"]
+        cov = row.get("coverage_per_axis")
+        cells.append(f"{min(cov):.0f}-{max(cov):.0f}" if cov else "-")
+        ell = row.get("coverage_ellipsoid")
+        cells.append(f"{ell[0]:.0f} / {ell[1]:.0f}" if ell else "-")
+        r = row.get("achieved_over_predicted")
+        cells.append(f"{r:.2f}" if r is not None else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def plot(summary, path) -> None:
     """Mean camera position error of the pixel refinement against n, one panel per cell."""
     from squeeze_jax.core.plotting import pyplot, save_figure
@@ -311,6 +341,7 @@ def main(argv=None) -> int:
         write_json(args.out, doc)
         plot(doc["summary"], args.out.with_suffix(".png"))
         print_table(doc["summary"])
+        print(markdown_table(doc["summary"]))
         print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
         return 0
     cmd = sys.argv[1:] if argv is None else list(argv)
