@@ -66,10 +66,6 @@ PILOT_SEED = 7_200_000
 N_CANDIDATES = 2048
 
 
-def _candidates_fn(scene, ranges):
-    return lambda key: draw_candidates(scene, key, N_CANDIDATES, ranges)
-
-
 def _random(draw, key, n):
     c = draw(key)
     idx = np.flatnonzero(np.asarray(c.valid))[:n]
@@ -103,7 +99,7 @@ def pilot_sigma(scene, est, draw, n=64):
     return float(fit.sigma_px)
 
 
-def calibrate_trial(scene, est, T_R_E, T_C_A, uv, ok):
+def calibrate_trial(scene, T_R_E, T_C_A, uv, ok):
     """Every closed form and the pixel refinement on the valid samples; camera errors."""
     T_R_C_true = np.asarray(scene.T_R_C, float)
     T_R_E, T_C_A, uv = T_R_E[ok], T_C_A[ok], uv[ok]
@@ -151,7 +147,10 @@ def run_cell(name, policy_dir, ns, trials, progress, surrogate=None):
     )
     ranges = cell.data_ranges
     est = RenderedMarker(scene, strict=True)
-    draw = _candidates_fn(scene, ranges)
+
+    def draw(key):
+        return draw_candidates(scene, key, N_CANDIDATES, ranges)
+
     sigma = pilot_sigma(scene, est, draw)
     print(f"{name}: pilot corner noise {sigma:.3f} px per coordinate", flush=True)
     for n in ns:
@@ -194,7 +193,7 @@ def run_cell(name, policy_dir, ns, trials, progress, surrogate=None):
                     j * 2 + (w != way),
                 )
                 T_C_A, uv, ok = _images(est, k_img, qq)
-                r = calibrate_trial(scene, est, T_R_E, T_C_A, uv, ok)
+                r = calibrate_trial(scene, T_R_E, T_C_A, uv, ok)
                 r.update(cell=name, n=n, trial=t, way=w)
                 r["predicted_mean_m"] = (
                     predict_error(scene, T_R_E[ok], sigma_px=sigma)["position_mean_m"]

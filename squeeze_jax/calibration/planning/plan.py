@@ -234,6 +234,45 @@ def _compiled(name, fun, static):
     return _PROGRAMS[name]
 
 
+def _run_candidates(
+    scene,
+    key,
+    T_E_A,
+    points_A,
+    error_fn,
+    *,
+    n_candidates,
+    ranges,
+    ik_iters,
+    clearance_m,
+    margin_px,
+    max_view_angle,
+    min_side_px,
+):
+    """The compiled candidates program (one per shape, settings and error function):
+    ``(Candidates, A (S, 12, 12), scale (S,))``, the candidates as numpy."""
+    prog = _compiled("candidates", _candidates_program, ("error_fn", *_STATICS))
+    dtype = scene.q_low.dtype
+    cand, A, scale = prog(
+        scene,
+        key,
+        jnp.asarray(T_E_A, dtype),
+        jnp.asarray(points_A, dtype),
+        error_fn=error_fn,
+        n=n_candidates,
+        ranges=ranges,
+        ik_iters=ik_iters,
+        clearance_m=clearance_m,
+        margin_px=margin_px,
+        max_view_cos=math.cos(max_view_angle),
+        min_side_px=min_side_px,
+    )
+    return jax.tree_util.tree_map(np.asarray, cand), A, scale
+
+
+_STATICS = ("n", "ranges", "ik_iters", "clearance_m", "margin_px", "max_view_cos", "min_side_px")
+
+
 def draw_candidates(
     scene,
     key,
@@ -250,19 +289,20 @@ def draw_candidates(
     """The candidates ``plan_poses`` chooses from (``planning.candidates.Candidates``, numpy
     arrays), with its defaults: what a random set of valid poses is drawn from too."""
     T_E_A, points_A = default_target(scene) if target is None else target
-    dtype = scene.q_low.dtype
-    statics = dict(
-        n=check_int("n_candidates", n_candidates, minimum=1),
+    cand, _, _ = _run_candidates(
+        scene,
+        key,
+        T_E_A,
+        points_A,
+        None,
+        n_candidates=check_int("n_candidates", n_candidates, minimum=1),
         ranges=_check_ranges(ranges),
         ik_iters=ik_iters,
         clearance_m=clearance_m,
         margin_px=margin_px,
-        max_view_cos=math.cos(max_view_angle),
+        max_view_angle=max_view_angle,
         min_side_px=min_side_px,
     )
-    prog = _compiled("candidates", _candidates_program, ("error_fn", *statics))
-    T_E_A, points_A = jnp.asarray(T_E_A, dtype), jnp.asarray(points_A, dtype)
-    cand, _, _ = prog(scene, key, T_E_A, points_A, error_fn=None, **statics)
     return jax.tree_util.tree_map(np.asarray, cand)
 
 
@@ -347,32 +387,26 @@ def plan_poses(
     if error_model is not None and not callable(error_model):
         raise PlanError("error_model: None, a surrogate folder or a function f(T_R_E, q) -> (S,)")
 
-    dtype = scene.q_low.dtype
-    T_E_A_j = jnp.asarray(T_E_A, dtype)
-    points_j = jnp.asarray(points_A, dtype)
-    error_fn = error_model
-    statics = dict(
-        n=n_candidates,
+    cand, A, scale = _run_candidates(
+        scene,
+        key,
+        T_E_A,
+        points_A,
+        error_model,
+        n_candidates=n_candidates,
         ranges=ranges,
         ik_iters=ik_iters,
         clearance_m=clearance_m,
         margin_px=margin_px,
-        max_view_cos=math.cos(max_view_angle),
+        max_view_angle=max_view_angle,
         min_side_px=min_side_px,
     )
-    if error_fn is None:
-        prog = _compiled("candidates", _candidates_program, ("error_fn", *statics))
-        cand, A, scale = prog(scene, key, T_E_A_j, points_j, error_fn=None, **statics)
-    else:  # compiled once per error function (a surrogate's is cached by its folder)
-        prog = _compiled("candidates_with_error", _candidates_program, ("error_fn", *statics))
-        cand, A, scale = prog(scene, key, T_E_A_j, points_j, error_fn=error_fn, **statics)
-    cand = jax.tree_util.tree_map(np.asarray, cand)
     counts = _counts(cand)
     valid = np.asarray(cand.valid)
-    _check_enough(name, n, counts, ranges)
+    _check_enough(name, n, counts)
 
     scale = np.asarray(scale, float)
-    if error_fn is not None:
+    if error_model is not None:
         good = valid & np.isfinite(scale) & (scale > 0)
         if good.sum() < n:
             raise PlanError(
@@ -381,6 +415,7 @@ def plan_poses(
             )
         valid = good
         scale = np.where(good, scale / np.median(scale[good]), 1.0)
+    dtype = scene.q_low.dtype
     weight = 1.0 / (sigma_px * scale) ** 2
     A_w = jnp.asarray(np.asarray(A, float) * weight[:, None, None], dtype)
     H0 = information.prior_information(sd_m, sd_rad, dtype)
@@ -413,7 +448,7 @@ def plan_poses(
         "prior_sd": [sd_m, sd_rad],
         "error_model": surrogate
         if surrogate is not None
-        else (None if error_fn is None else "function"),
+        else (None if error_model is None else "function"),
         "target_points": int(len(points_A)),
     }
     return Plan(
@@ -448,7 +483,7 @@ def _counts(cand) -> dict:
     }
 
 
-def _check_enough(name: str, n: int, c: dict, ranges) -> None:
+def _check_enough(name: str, n: int, c: dict) -> None:
     """The clear errors: a camera that sees too little of the box, or too few candidates."""
     funnel = (
         f"of {c['drawn']} candidates drawn in the box, {c['reachable']} are reachable, "
