@@ -4,6 +4,8 @@
     python calibrate.py --manifest path/to/industrial_calibration_folder --out calib/
     python calibrate.py --manifest ~/.ros2/easy_handeye2/calibrations/NAME.samples --out calib/
     python calibrate.py --session sessions/2026-12-16 --out calib/   # sj.deploy's folder
+    python calibrate.py --bag cal_2026-12-21/ --image-topic /camera/color/image_raw \
+        --base-frame base_link --tool-frame tool0 --target board.yaml --out calib/
     python calibrate.py plan --cell cells/gen3_lite.yaml --poses 12 --out plan/
 
 ``--manifest`` is a manifest file (YAML or JSON, schema in
@@ -13,12 +15,21 @@ empty). ``--session`` instead (exactly one of the two) is a live tuning session'
 (``sj.deploy(..., session=DIR)``, read by ``squeeze_jax.recorded.from_session``): one
 sample per finished episode at its tuned pose, the intrinsics and the ArUco marker of the
 cell it ran on (``--cell FILE``; default the shipped Gen3 Lite scene), checked against
-the session's ``scene_sha256``. The target is found in each image with OpenCV (ArUco /
+the session's ``scene_sha256``. ``--bag`` instead is a ROS 1 ``.bag`` or a ROS 2 bag
+folder (sqlite3 or MCAP), read without ROS (``squeeze_jax.recorded.from_bag``): the tool
+pose at each image's stamp from TF (``--base-frame`` -> ``--tool-frame``, chained,
+interpolated, refused beyond ``--max-age``), one sample per period where the arm holds
+still, every other image listed with its reason (moving, stale TF, blurred, same still
+period), the intrinsics from ``camera_info`` unless ``--camera`` gives them, and the
+target from ``--target`` (a YAML file or inline YAML, a manifest's ``target`` mapping).
+The target is found in each image with OpenCV (ArUco /
 AprilTag markers, ChArUco boards, chessboards), every AX=XB solver runs and is refined,
 samples inconsistent with the rest are dropped (with the reason), a bootstrap gives 95 %
 intervals, and the recommended solver's result is written to ``--out``:
 ``calibration.json``, ``calibration.yaml``, ``residuals.png``, with the same numbers
-printed as a table and the ``static_transform_publisher`` line a ROS user pastes.
+printed as a table and the ``static_transform_publisher`` line a ROS user pastes, and for a
+ROS 2 cell ``camera_mount.launch.py`` and ``camera_mount.urdf`` (``--base-frame`` or
+``--tool-frame`` to ``--camera-frame``).
 
 It never exits 0 with a calibration no correct model would give: a result whose residuals
 are beyond the plausibility gate (``squeeze_jax.recorded.gate.Gate``, docs/handeye.md)
@@ -40,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from squeeze_jax.cli.args import int_at_least, positive
+from squeeze_jax.cli.sources import deploy_closed_form, read_recording
 
 __all__ = ["main", "parser"]
 
@@ -47,6 +59,7 @@ __all__ = ["main", "parser"]
 def parser() -> argparse.ArgumentParser:
     from squeeze_jax.calibration import HAND_EYE_METHODS
     from squeeze_jax.recorded import Gate
+    from squeeze_jax.recorded.bag import MAX_AGE_S, MAX_ANGULAR_SPEED, MAX_SPEED, WINDOW_S
 
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -59,6 +72,57 @@ def parser() -> argparse.ArgumentParser:
         help="instead of --manifest: a session folder of sj.deploy (session.json, "
         "steps.jsonl, frames/)",
     )
+    b = ap.add_argument_group("ROS bag", "instead of --manifest: a bag read without ROS")
+    b.add_argument("--bag", type=Path, default=None, help="a ROS 1 .bag or a ROS 2 bag folder")
+    b.add_argument("--image-topic", default=None, help="sensor_msgs/Image or CompressedImage")
+    b.add_argument(
+        "--camera-info-topic",
+        default=None,
+        help="sensor_msgs/CameraInfo (default: the image topic's sibling .../camera_info)",
+    )
+    b.add_argument(
+        "--target",
+        default=None,
+        help="the target: a YAML file or inline YAML, as a manifest's target, e.g. "
+        "'{type: aruco, dictionary: DICT_4X4_50, id: 1, size_m: 0.1}'",
+    )
+    b.add_argument(
+        "--camera",
+        default=None,
+        help="intrinsics instead of camera_info: a YAML file or inline YAML, as a manifest's "
+        "camera ({fx, fy, cx, cy, dist, resolution})",
+    )
+    b.add_argument(
+        "--max-age",
+        type=positive,
+        default=MAX_AGE_S,
+        help="refuse a tool pose whose TF messages are farther than this from the image (s)",
+    )
+    b.add_argument(
+        "--still-window",
+        type=positive,
+        default=WINDOW_S,
+        help="the window around each image over which the tool must be still (s)",
+    )
+    b.add_argument(
+        "--max-speed",
+        type=positive,
+        default=1e3 * MAX_SPEED,
+        help="still: tool speed below this (mm/s)",
+    )
+    b.add_argument(
+        "--max-angular-speed",
+        type=positive,
+        default=float(np.degrees(MAX_ANGULAR_SPEED)),
+        help="still: tool angular speed below this (deg/s)",
+    )
+    ap.add_argument(
+        "--session-estimates",
+        action="store_true",
+        help="with --session: calibrate on the live loop's own pose estimates (steps.jsonl) "
+        "instead of detecting the marker in the frames; the closed form of sj.deploy's "
+        "method on them is DeployResult.T_C_R (printed as such)",
+    )
     ap.add_argument(
         "--cell",
         default=None,
@@ -70,7 +134,8 @@ def parser() -> argparse.ArgumentParser:
         "--setup",
         choices=("eye_to_hand", "eye_in_hand"),
         default=None,
-        help="for an easy_handeye2 .samples file whose calibration_type is empty",
+        help="for an easy_handeye2 .samples file whose calibration_type is empty, and for "
+        "--bag (default eye_to_hand)",
     )
     ap.add_argument(
         "--method",
@@ -158,13 +223,29 @@ def main(argv=None) -> int:
         return plan_main(argv[1:])
     ap = parser()
     args = ap.parse_args(argv)
-    if (args.manifest is None) == (args.session is None):
-        ap.error("give one of --manifest (a recording) and --session (a sj.deploy folder)")
+    given = [x for x in (args.manifest, args.session, args.bag) if x is not None]
+    if len(given) != 1:
+        ap.error(
+            "give one of --manifest (a recording), --session (a sj.deploy folder) and "
+            "--bag (a ROS bag)"
+        )
     if args.cell is not None and args.session is None:
         ap.error("--cell is only for --session")
-    if args.session is not None and args.setup is not None:
-        ap.error("--setup is only for an easy_handeye2 .samples file")
-    source = args.manifest if args.session is None else args.session
+    if args.session_estimates and args.session is None:
+        ap.error("--session-estimates is only for --session")
+    manifest_not_samples = args.manifest is not None and args.manifest.suffix != ".samples"
+    if args.setup is not None and (args.session is not None or manifest_not_samples):
+        ap.error("--setup is only for an easy_handeye2 .samples file or --bag")
+    bag_only = ("image_topic", "camera_info_topic", "target", "camera")
+    if args.bag is None:
+        for k in bag_only:
+            if getattr(args, k) is not None:
+                ap.error(f"--{k.replace('_', '-')} is only for --bag")
+    else:
+        for k in ("image_topic", "target"):
+            if getattr(args, k) is None:
+                ap.error(f"--bag needs --{k.replace('_', '-')}")
+    source = given[0]
     if not args.no_compile_cache:
         from squeeze_jax.core.compile_cache import enable_compile_cache
 
@@ -175,38 +256,29 @@ def main(argv=None) -> int:
         ImplausibleCalibration,
         ManifestError,
         calibrate_manifest,
-        from_easy_handeye,
-        from_session,
-        load_manifest,
         measure,
     )
     from squeeze_jax.recorded.export import (
         calibration_document,
+        mount_frames,
         refused_document,
         ros_line,
         write_calibration,
         write_refused,
     )
 
-    left_out = []
     try:
-        if args.session is not None:
-            m = from_session(args.session, cell=args.cell)
-            left_out = list(m.left_out)
-            print(f"session {args.session}: {len(m.samples)} tuned poses")
-            for x in left_out:
-                print(f"  left out: episode {x['episode']}: {x['reason']}")
-            for x in m.notes:
-                print(f"  note: {x}")
-        elif args.manifest.suffix == ".samples":
-            m = from_easy_handeye(args.manifest, setup=args.setup)
-        else:
-            if args.setup is not None:
-                ap.error("--setup is only for an easy_handeye2 .samples file")
-            m = load_manifest(args.manifest)
+        m = read_recording(args)
     except ManifestError as e:
         print(f"calibrate.py: error: {e}", file=sys.stderr)
         return 2
+    left_out = list(getattr(m, "left_out", ()))
+    try:  # (parent, child): (--base-frame or --tool-frame, --camera-frame)
+        frames = mount_frames(
+            m.setup, base=args.base_frame, tool=args.tool_frame, camera=args.camera_frame
+        )
+    except ValueError as e:
+        ap.error(str(e))
     d = Gate()
     gate = Gate(
         t_m=d.t_m if args.max_residual_mm is None else 1e-3 * args.max_residual_mm,
@@ -270,10 +342,7 @@ def main(argv=None) -> int:
     )
     if cal.refinement == "pixels":
         _print_pixels(cal)
-    if m.setup == "eye_to_hand":
-        line = ros_line(cal.T_fixed, args.base_frame, args.camera_frame)
-    else:
-        line = ros_line(cal.T_fixed, args.tool_frame, args.camera_frame)
+    line = ros_line(cal.T_fixed, *frames)
     print(line)
 
     doc = calibration_document(
@@ -282,8 +351,23 @@ def main(argv=None) -> int:
     if args.session is not None:
         doc["session"] = str(args.session)
         doc["episodes_left_out"] = left_out
-    write_calibration(args.out, doc, cal)
-    print(f"wrote {args.out}/calibration.json, calibration.yaml and residuals.png")
+        doc["session_estimates"] = "loop" if args.session_estimates else "images"
+        if args.session_estimates:
+            doc["deploy_closed_form"] = deploy_closed_form(args.session, cal, fixed)
+    if args.bag is not None:
+        doc["bag"] = {
+            "path": str(args.bag),
+            "image_topic": args.image_topic,
+            "frames": [args.base_frame, args.tool_frame],
+            "sample_stamps": list(m.stamps),
+            "images_left_out": left_out,
+            "notes": list(m.notes),
+        }
+    write_calibration(args.out, doc, cal, frames=frames)
+    print(
+        f"wrote {args.out}/calibration.json, calibration.yaml, residuals.png, "
+        "camera_mount.launch.py and camera_mount.urdf"
+    )
     return 0
 
 

@@ -2,6 +2,7 @@
 
 ``manifest`` is the format of a recording, read and checked; ``readers`` reads one from
 disk (a manifest file, an ``industrial_calibration`` folder, easy_handeye2's samples);
+``bag`` reads a ROS 1 / ROS 2 bag (TF, images, camera_info) without ROS as one;
 ``session`` reads a live tuning session's folder (``sj.deploy(..., session=DIR)``) as one;
 ``targets`` finds ArUco markers, ChArUco boards and chessboards with OpenCV; ``measure``
 turns a manifest into arrays (the target found in each image, the samples not used);
@@ -15,6 +16,7 @@ calibration's files. ``calibrate.py`` (``squeeze_jax.cli.calibrate``) is the com
 over them.
 """
 
+from squeeze_jax.recorded.bag import BagError, BagManifest, from_bag
 from squeeze_jax.recorded.calibrate import (
     Calibration,
     CalibrationError,
@@ -38,6 +40,9 @@ __all__ = [
     "Manifest",
     "ManifestError",
     "Sample",
+    "BagError",
+    "BagManifest",
+    "from_bag",
     "from_folder",
     "from_easy_handeye",
     "from_session",

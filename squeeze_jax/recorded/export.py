@@ -1,5 +1,12 @@
 """The files of a calibration: ``calibration.json`` / ``calibration.yaml``, ``residuals.png``,
-``refused.json`` for a refused one, and the ROS ``static_transform_publisher`` line.
+``refused.json`` for a refused one, the ROS ``static_transform_publisher`` line, and the
+camera mount for a ROS 2 cell: ``camera_mount.launch.py`` (a launch file publishing it) and
+``camera_mount.urdf`` (a fixed joint to paste into the robot's URDF).
+
+Every transform is named ROS's way, child in parent: ``T`` is ``T_parent_child``, the pose
+of ``child`` in ``parent``, mapping a point in ``child`` into ``parent``. For the camera
+mount (``mount_frames``) eye-to-hand is parent = the robot base, child = the camera,
+``T = T_R_C``; eye-in-hand is parent = the tool, child = the camera, ``T = T_E_C``.
 
 Every file is written atomically (``core.io``); the figure through ``core.plotting``.
 """
@@ -7,7 +14,10 @@ Every file is written atomically (``core.io``); the figure through ``core.plotti
 from __future__ import annotations
 
 import json
+import re
+import warnings
 from pathlib import Path
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -15,11 +25,16 @@ from squeeze_jax.core.io import write_text
 from squeeze_jax.core.plotting import pyplot, save_figure
 
 __all__ = [
+    "LAUNCH_FILE",
+    "URDF_FILE",
     "calibration_document",
+    "launch_file",
+    "mount_frames",
     "plot_residuals",
     "refused_document",
     "ros_line",
     "transform_dict",
+    "urdf_joint",
     "write_calibration",
     "write_refused",
 ]
@@ -45,6 +60,140 @@ def ros_line(T, parent: str, child: str) -> str:
         f"ros2 run tf2_ros static_transform_publisher --x {x:.6f} --y {y:.6f} --z {z:.6f} "
         f"--qx {qx:.6f} --qy {qy:.6f} --qz {qz:.6f} --qw {qw:.6f} "
         f"--frame-id {parent} --child-frame-id {child}"
+    )
+
+
+LAUNCH_FILE = "camera_mount.launch.py"
+URDF_FILE = "camera_mount.urdf"
+
+
+def _check_frame(name, what: str) -> str:
+    if not isinstance(name, str):
+        raise ValueError(f"{what} frame: a string, got {type(name).__name__} {name!r}")
+    if not name:
+        raise ValueError(f"{what} frame: empty; give a tf2 frame name such as 'base_link'")
+    if any(c.isspace() for c in name):
+        raise ValueError(f"{what} frame {name!r}: contains whitespace; tf2 frame names have none")
+    if name.startswith("/"):
+        raise ValueError(f"{what} frame {name!r}: starts with '/'; tf2 frame names do not")
+    return name
+
+
+def _check_frames(parent, child, what=("parent", "child")) -> tuple[str, str]:
+    parent, child = _check_frame(parent, what[0]), _check_frame(child, what[1])
+    if parent == child:
+        raise ValueError(
+            f"{what[0]} and {what[1]} frame are both {parent!r}; a transform joins two frames"
+        )
+    return parent, child
+
+
+def _check_rigid(T) -> np.ndarray:
+    T = np.asarray(T, np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"T: a 4x4 rigid transform, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError("T: not finite (NaN or inf entries)")
+    if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
+        raise ValueError(f"T: last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    R = T[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise ValueError(
+            "T: rotation block is not a rotation (R^T R != I within 1e-6, or det R < 0)"
+        )
+    return T
+
+
+def mount_frames(setup: str, *, base: str, tool: str, camera: str) -> tuple[str, str]:
+    """``(parent, child)`` of the camera mount in the direction ROS expects: eye-to-hand
+    ``(base, camera)`` for ``T_R_C``, eye-in-hand ``(tool, camera)`` for ``T_E_C``;
+    ``ValueError`` for a bad setup or frame name."""
+    if setup == "eye_to_hand":
+        return _check_frames(base, camera, ("base", "camera"))
+    if setup == "eye_in_hand":
+        return _check_frames(tool, camera, ("tool", "camera"))
+    raise ValueError(f"setup: eye_to_hand or eye_in_hand, got {setup!r}")
+
+
+def _fixed(v: float, digits: int) -> str:
+    s = f"{float(v):.{digits}f}"
+    return s[1:] if s.startswith("-") and not s.strip("-0.") else s  # no "-0.000"
+
+
+def launch_file(T, parent: str, child: str, *, name: str = "camera_mount_tf") -> str:
+    """A ROS 2 Python launch file running ``tf2_ros static_transform_publisher`` for ``T``
+    = ``T_parent_child`` (``child``'s pose in ``parent``; translation and quaternion to
+    1e-9), node ``name``; run with ``ros2 launch ./camera_mount.launch.py``."""
+    T = _check_rigid(T)
+    parent, child = _check_frames(parent, child)
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", str(name)):
+        raise ValueError(f"node name {name!r}: letters, digits and '_', not starting with a digit")
+    d = transform_dict(T)
+    keys = ("--x", "--y", "--z", "--qx", "--qy", "--qz", "--qw")
+    vals = [_fixed(v, 9) for v in d["t"] + d["q"]]
+    args = [f'"{k}", "{v}",' for k, v in zip(keys, vals)]
+    args += [f'"--frame-id", {json.dumps(parent)},']
+    args += [f'"--child-frame-id", {json.dumps(child)},']
+    arguments = "\n".join(" " * 20 + a for a in args)
+    return f'''# The calibrated camera mount, written by squeeze_jax calibrate.py.
+# Publishes the static transform T_parent_child, the child frame's pose in the parent frame:
+#   parent (--frame-id):       {parent}
+#   child (--child-frame-id):  {child}
+# It maps a point in the child frame into the parent frame: p_parent = T p_child.
+# The child must have no other parent in tf (a camera driver may already publish one).
+# Run: ros2 launch ./{LAUNCH_FILE}
+from launch import LaunchDescription
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    return LaunchDescription(
+        [
+            Node(
+                package="tf2_ros",
+                executable="static_transform_publisher",
+                name="{name}",
+                arguments=[
+{arguments}
+                ],
+            )
+        ]
+    )
+'''
+
+
+def urdf_joint(T, parent: str, child: str, *, name: str = "camera_mount_joint") -> str:
+    """A URDF fixed ``<joint>`` ``name`` from link ``parent`` to link ``child`` at ``T`` =
+    ``T_parent_child``; ``rpy`` is URDF's fixed-axis roll about x, pitch about y, yaw
+    about z (R = Rz(yaw) Ry(pitch) Rx(roll), scipy's ``as_euler("xyz")``), ``xyz`` and
+    ``rpy`` to 1e-12. Preceded by a ``<link>`` for ``child``, needed if the URDF has none."""
+    from scipy.spatial.transform import Rotation
+
+    T = _check_rigid(T)
+    parent, child = _check_frames(parent, child)
+    if not str(name) or any(c.isspace() for c in str(name)):
+        raise ValueError(f"joint name {name!r}: non-empty, without whitespace")
+    xyz = " ".join(_fixed(v, 12) for v in T[:3, 3])
+    with warnings.catch_warnings():  # at pitch +-90 deg any split of roll / yaw is exact
+        warnings.filterwarnings("ignore", "Gimbal lock", UserWarning)
+        rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")
+    rpy = " ".join(_fixed(v, 12) for v in rpy)
+
+    def comment(text):  # "--" may not appear in an XML comment
+        return "<!-- " + text.replace("--", "- -") + " -->"
+
+    return (
+        comment("The calibrated camera mount, written by squeeze_jax calibrate.py:")
+        + "\n"
+        + comment(f"T_parent_child, the pose of {child} in {parent} (maps {child} into {parent}).")
+        + "\n"
+        + comment(f"Needed if the link {child} is not yet in your URDF; delete it if it is:")
+        + f"\n<link name={quoteattr(child)}/>\n"
+        f'<joint name={quoteattr(str(name))} type="fixed">\n'
+        f"  <parent link={quoteattr(parent)}/>\n"
+        f"  <child link={quoteattr(child)}/>\n"
+        f'  <origin xyz="{xyz}" rpy="{rpy}"/>\n'
+        "</joint>\n"
     )
 
 
@@ -153,13 +302,19 @@ def plot_residuals(cal, path: Path) -> None:
     save_figure(fig, path, dpi=110, close=True)
 
 
-def write_calibration(out: Path, doc: dict, cal) -> None:
-    """``calibration.json``, ``calibration.yaml`` (both ``doc``) and ``residuals.png`` in
-    the folder ``out`` (made if missing)."""
+def write_calibration(out: Path, doc: dict, cal, *, frames: tuple[str, str]) -> None:
+    """``calibration.json``, ``calibration.yaml`` (both ``doc``), ``residuals.png``,
+    ``camera_mount.launch.py`` (``launch_file``) and ``camera_mount.urdf`` (``urdf_joint``)
+    of ``cal.T_fixed`` with ``frames`` = ``(parent, child)`` (``mount_frames``) in the
+    folder ``out`` (made if missing)."""
     import yaml
 
+    launch = launch_file(cal.T_fixed, *frames)  # checked before anything is written
+    urdf = urdf_joint(cal.T_fixed, *frames)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    write_text(out / LAUNCH_FILE, launch)
+    write_text(out / URDF_FILE, urdf)
     write_text(out / "calibration.json", json.dumps(doc, indent=2))
     write_text(out / "calibration.yaml", yaml.safe_dump(doc, sort_keys=False))
     plot_residuals(cal, out / "residuals.png")

@@ -49,6 +49,8 @@ __all__ = [
     "SETUPS",
     "TARGET_TYPES",
     "parse",
+    "parse_camera",
+    "parse_target",
     "aruco_dictionary",
     "check_distances",
     "field_error",
@@ -79,6 +81,8 @@ class Sample:
     image: Path | None = None  # the image to detect the target in
     T_C_M: np.ndarray | None = None  # or the target already measured in the camera
     name: str = ""
+    # or the grey uint8 image itself (a frame read from a bag: recorded.bag.from_bag)
+    pixels: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,6 +229,17 @@ def _target(F: Fields, t) -> dict:
         out["inner_corners"] = [int(cols), int(rows)]
         out["square_m"] = length(F, "target.square_m", t["square_m"])
     return out
+
+
+def parse_camera(data, where: str = "camera"):
+    """``(K, dist, resolution)`` from a manifest's ``camera`` mapping (``{fx, fy, cx, cy,
+    dist?, resolution?}``), checked as ``parse`` checks it."""
+    return _camera(Fields(where, ManifestError), data)
+
+
+def parse_target(data, where: str = "target") -> dict:
+    """A manifest's ``target`` mapping, checked as ``parse`` checks it."""
+    return _target(Fields(where, ManifestError), data)
 
 
 def check_distances(F: Fields, field: str, T: np.ndarray, what: str, index) -> None:

@@ -52,7 +52,7 @@ def measure(manifest, *, progress: bool = False, check_intrinsics: bool = True) 
     failed, seen = [], {}  # seen: name -> (image size, Detection)
     for s in tqdm(manifest.samples, desc="detect", unit="image", disable=not progress or None):
         if s.T_C_M is None:
-            img, why = read_image(s.image)
+            img, why = (s.pixels, "") if s.pixels is not None else read_image(s.image)
             if img is None:
                 failed.append({"sample": s.name, "reason": why})
             else:

@@ -188,7 +188,7 @@ def _identity(folder: Path) -> tuple[dict, Path]:
 
 def _episodes(folder: Path, sid: str, n_eps: int) -> list[dict]:
     """Per episode: its end event (or None), the abort's reason, and its seen steps
-    ``(n, T_R_E, frame)`` in order."""
+    ``(n, T_R_E, frame, T_C_E_hat or None)`` in order."""
     steps = folder / "steps.jsonl"
     if not steps.is_file():
         raise ManifestError(
@@ -225,7 +225,10 @@ def _episodes(folder: Path, sid: str, n_eps: int) -> list[dict]:
             ):
                 raise F.fail("T_R_E", "not a rigid transform")
             frame = F.string("frame", r["frame"], what="a frame's file name")
-            eps[e]["seen"].append((n, T, frame))
+            est = r.get("T_C_E_hat")
+            if est is not None:
+                est = F.numbers("T_C_E_hat", est, (4, 4), what="the loop's 4x4 estimate")
+            eps[e]["seen"].append((n, T, frame, est))
         elif ev in _END:
             eps[e]["end"] = ev
             eps[e]["reason"] = str(r.get("reason", ""))
@@ -262,11 +265,22 @@ def _frame(folder: Path, rel: str) -> str | None:
 # --------------------------------------------------------------------------- the reader
 
 
-def from_session(session, *, cell=None) -> SessionManifest:
+def from_session(session, *, cell=None, estimates: str = "images") -> SessionManifest:
     """The recording of the live session in the folder ``session`` (``sj.deploy``'s
     ``session=``): one sample per finished episode at its tuned pose, the intrinsics and
     the ArUco target of ``cell`` (checked against the session's ``scene_sha256``); see the
-    module docstring for what is taken, what is left out (``left_out``) and why."""
+    module docstring for what is taken, what is left out (``left_out``) and why.
+
+    ``estimates="loop"``: each sample gives, instead of its frame, the live loop's own
+    estimate there (``steps.jsonl``'s ``T_C_E_hat``, the tool frame as the loop's
+    estimator saw it) as ``camera_target``: the inputs ``sj.deploy``'s calibration had, so
+    a closed form on them (``calibrate_manifest``'s ``methods[m]["T_fixed"]``) is
+    ``DeployResult.T_C_R``'s (inverted) where no episode aborted (``sj.deploy`` keeps an
+    aborted episode's last pose; this reader leaves it out). AX=XB's second unknown is then
+    the offset from the tool to the estimator's tool frame (the identity for an unbiased
+    estimator), and no frame needs to be on disk."""
+    if estimates not in ("images", "loop"):
+        raise ValueError(f"estimates: 'images' or 'loop', got {estimates!r}")
     folder = Path(session)
     if not folder.is_dir():
         what = "a file, not a folder" if folder.exists() else "no such folder"
@@ -290,9 +304,21 @@ def from_session(session, *, cell=None) -> SessionManifest:
                 if ep["seen"]
                 else "not run (the session stopped before it)"
             )
-        if why is None:
+        if why is None and estimates == "loop":
+            if not ep["seen"] or ep["seen"][-1][3] is None:
+                why = f"{end}, but its tuned pose has no estimate (T_C_E_hat) in steps.jsonl"
+            else:
+                _, T, rel, est = ep["seen"][-1]
+                samples.append(
+                    {
+                        "robot": {"matrix": T.tolist()},
+                        "camera_target": {"matrix": est.tolist()},
+                        "name": Path(rel).stem,
+                    }
+                )
+        elif why is None:
             tried = []
-            for n, T, rel in reversed(ep["seen"]):
+            for n, T, rel, _ in reversed(ep["seen"]):
                 bad = _frame(folder, rel)
                 if bad is None:
                     if tried:
@@ -319,6 +345,11 @@ def from_session(session, *, cell=None) -> SessionManifest:
         raise ManifestError(f"{folder}: no episode gives a sample ({reasons})")
     K = np.asarray(scene.K, np.float64)
     W, H = (int(v) for v in scene.image_size)
+    if estimates == "loop":
+        data = {"setup": "eye_to_hand", "samples": samples}
+        m = parse(data, base_dir=folder, where=str(folder))
+        fields = {f.name: getattr(m, f.name) for f in dataclasses.fields(Manifest)}
+        return SessionManifest(**fields, left_out=tuple(left_out), notes=tuple(notes))
     data = {
         "setup": "eye_to_hand",
         "camera": {

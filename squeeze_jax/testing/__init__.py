@@ -28,6 +28,7 @@ from squeeze_jax.testing.poses import (
 )
 from squeeze_jax.testing.recordings import (
     CHARUCO_RECORDING,
+    CHARUCO_TARGET,
     rebuild_recording,
     recording_truth,
     simulated_recording,
@@ -48,6 +49,7 @@ from squeeze_jax.testing.timing import median_seconds
 
 __all__ = [
     "CHARUCO_RECORDING",
+    "CHARUCO_TARGET",
     "FUZZ_SCALE",
     "IK_ITERS",
     "OPENCV_HAND_EYE",

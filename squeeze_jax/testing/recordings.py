@@ -18,6 +18,14 @@ from squeeze_jax.core import se3
 # ros-industrial's eye-to-hand ChArUco test set, stored as crops that detect exactly as the
 # original images (tests/data/charuco_eye_to_hand/README.md); in a source checkout only.
 CHARUCO_RECORDING = Path(__file__).resolve().parents[2] / "tests" / "data" / "charuco_eye_to_hand"
+# its board (cal_data.yaml), as a manifest's ``target``
+CHARUCO_TARGET = {
+    "type": "charuco",
+    "dictionary": "DICT_6X6_250",
+    "squares": [5, 7],
+    "square_m": 0.036195,
+    "marker_m": 0.018256,
+}
 
 
 def rebuild_recording(out: Path) -> Path:

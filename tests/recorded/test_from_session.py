@@ -89,6 +89,26 @@ def test_calibrate_session_finds_the_true_camera(live, calibrated):
     assert dt_d < 0.015 and np.degrees(dr_d) < 1.0, (dt_d, np.degrees(dr_d))
 
 
+def test_calibrate_session_on_the_loops_estimates_equals_deploys_calibration(live, tmp_path):
+    """``--session-estimates``: the samples are the loop's own estimates at the tuned poses,
+    so the closed form of deploy's method on them is DeployResult's calibration."""
+    path, res, _, _ = live
+    m = from_session(path, estimates="loop")
+    np.testing.assert_array_equal(np.array([s.T_R_E for s in m.samples]), res.T_R_E)
+    np.testing.assert_array_equal(np.array([s.T_C_M for s in m.samples]), res.T_C_E)
+    assert all(s.image is None for s in m.samples) and m.K is None
+    out = tmp_path / "o"
+    argv = ["--session", str(path), "--session-estimates", "--out", str(out)]
+    assert calibrate.main([*argv, "--bootstrap", "20"]) == 0
+    doc = json.loads((out / "calibration.json").read_text())
+    assert doc["session_estimates"] == "loop" and doc["refinement"] == "pose"
+    assert doc["deploy_closed_form"]["method"] == res.method == "park"
+    T_R_C = np.array(doc["deploy_closed_form"]["T_fixed"]["matrix"])
+    dt, dr = pose_gap(T_R_C, np.linalg.inv(res.T_C_R))
+    # the same solver on the same numbers (float64 here, deploy's float32 there)
+    assert dt < 1e-5 and np.degrees(dr) < 1e-4, (dt, np.degrees(dr))
+
+
 def _edit(src: Path, dst: Path, edit) -> Path:
     """A copy of the session ``src`` whose records ``edit(records)`` changed."""
     shutil.copytree(src, dst)
