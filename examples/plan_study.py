@@ -26,7 +26,8 @@ Seeds: trial t of n poses in cell c (its index in ``CELLS``) uses
 ``fold_in(fold_in(fold_in(PRNGKey(STUDY_SEED), c), n), t)``; the study seeds are used by no
 training run or evaluation. The JSON is rewritten after each n of each cell, so an
 interrupted study keeps what it finished; each cell may run in its own process
-(``--cells ur5e --out ...``) and ``--merge`` joins their files.
+(``--cells ur5e --out ...``), and so may chunks of trials (``--first-trial 20 --trials
+30``); ``--merge`` joins their files.
 """
 
 from __future__ import annotations
@@ -136,8 +137,14 @@ def calibrate_trial(scene, T_R_E, T_C_A, uv, ok):
     return out
 
 
-def run_cell(name, policy_dir, ns, trials, progress, surrogate=None):
-    """Yields ``(sigma_px, results)`` after each n (the study is written as it goes)."""
+def run_cell(name, policy_dir, ns, trials, progress, surrogate=None, first_trial=0):
+    """Yields ``(sigma_px, results)`` after each n (the study is written as it goes).
+
+    Trials ``first_trial .. first_trial + trials - 1`` run; a trial's poses and images
+    depend on its index alone, so chunks of trials join into one study. The agent's
+    rollout takes one key per chunk (``fold_in`` of ``first_trial`` past the first), so a
+    chunked study is a different but equally valid draw of the tuned poses' image noise.
+    """
     ci = list(CELLS).index(name)  # the cell's seed stream, whichever cells run
     policy = sj.load_policy(policy_dir)
     env = make_env(policy.config.env)
@@ -156,7 +163,7 @@ def run_cell(name, policy_dir, ns, trials, progress, surrogate=None):
     for n in ns:
         sets = []  # (trial, way, q, pose6)
         t0 = time.time()
-        for t in range(trials):
+        for t in range(first_trial, first_trial + trials):
             key = jax.random.fold_in(
                 jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED), ci), n), t
             )
@@ -171,10 +178,13 @@ def run_cell(name, policy_dir, ns, trials, progress, surrogate=None):
         # One rendered rollout tunes every start of every set of this n.
         q_all = np.concatenate([s[2] for s in sets])
         p_all = np.concatenate([s[3] for s in sets])
+        k_roll = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED + 1), ci), n)
+        if first_trial:
+            k_roll = jax.random.fold_in(k_roll, first_trial)
         ro = rendered.rollout(
             env,
             lambda o, k: policy.act(o, k, True),
-            jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED + 1), ci), n),
+            k_roll,
             len(q_all),
             est,
             progress=progress,
@@ -190,7 +200,7 @@ def run_cell(name, policy_dir, ns, trials, progress, surrogate=None):
                 T_R_E = np.asarray(sj.fk(scene, jnp.asarray(qq, jnp.float32)), float)
                 k_img = jax.random.fold_in(
                     jax.random.fold_in(jax.random.PRNGKey(STUDY_SEED + 2), ci * 100 + n),
-                    j * 2 + (w != way),
+                    (j + 2 * first_trial) * 2 + (w != way),
                 )
                 T_C_A, uv, ok = _images(est, k_img, qq)
                 r = calibrate_trial(scene, T_R_E, T_C_A, uv, ok)
@@ -316,6 +326,12 @@ def main(argv=None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--trials", type=int, default=50)
+    ap.add_argument(
+        "--first-trial",
+        type=int,
+        default=0,
+        help="index of the first trial (run a study in chunks and --merge them)",
+    )
     ap.add_argument("--poses", type=int, nargs="+", default=[5, 8, 12, 20])
     ap.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
     ap.add_argument("--out", type=Path, default=Path("docs/figures/plan_study.json"))
@@ -330,6 +346,9 @@ def main(argv=None) -> int:
     t0 = time.time()
     if args.merge:
         docs = [json.loads(p.read_text()) for p in args.merge]
+        seen = [(r["cell"], r["n"], r["trial"], r["way"]) for d in docs for r in d["results"]]
+        if len(set(seen)) != len(seen):
+            ap.error("the files to --merge hold the same trial twice (overlapping chunks)")
         doc = {
             "command": " + ".join(d["command"] for d in docs),
             "cells": {k: v for d in docs for k, v in d["cells"].items()},
@@ -349,7 +368,7 @@ def main(argv=None) -> int:
     for name in args.cells:
         sur = None if args.no_surrogate else SURROGATES[name]
         for sigma, results in run_cell(
-            name, CELLS[name], args.poses, args.trials, not args.no_progress, sur
+            name, CELLS[name], args.poses, args.trials, not args.no_progress, sur, args.first_trial
         ):
             doc["cells"][name] = {"sigma_px": sigma, "policy": CELLS[name], "error_model": sur}
             all_results += results
