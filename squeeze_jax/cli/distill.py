@@ -3,6 +3,7 @@
     python distill.py --image-estimator marker --out models/distilled/marker
     python distill.py --image-estimator keypoint_cnn keypoint_cnn_rgbd --out models/distilled
     python distill.py --image-estimator mypkg.pose:estimate --family depth --out runs/mine
+    python distill.py --cell cells/ur5e.yaml --image-estimator marker --out runs/ur5e_marker
 
 Renders --poses poses (default 20k) in the data-generation ranges with the paper's image
 noise, runs the estimator on every frame (several noise draws at --repeat of them), fits
@@ -15,11 +16,19 @@ Interrupted runs resume from the sample shards already written. A collection who
 200 frames are all invalid for an estimator stops there, with the statuses and the likely
 cause (``needs_marker`` / ``needs_depth``).
 
+``--cell FILE`` (a cell file or a shipped cell's name, docs/cell.md) distils in that cell:
+the poses are drawn in its data-generation box (``ranges.data``; the moves from its
+episode box with its step sizes), the frames are rendered with its camera (pose,
+intrinsics, resolution), arm and marker, and read by the estimator with its intrinsics
+and marker side. config.json records the cell (``cell``: name, file, image size, boxes,
+``view_sha256``), and the surrogate refuses any other cell (``squeeze_jax.distill.cell``).
+Without --cell: the shipped Gen3 Lite scene at 640x480, as before.
+
 ``module:function`` is imported because you named it on this command line; a name in a
 file (a surrogate's or a run's config.json) is never imported
 (``squeeze_jax.perception.image_estimators``).
 
-Then: python train.py --estimator distilled --estimator-path DIR[/NAME]
+Then: python train.py [--cell FILE] --estimator distilled --estimator-path DIR[/NAME]
 """
 
 from __future__ import annotations
@@ -48,6 +57,13 @@ def parser() -> argparse.ArgumentParser:
         "estimate(frame, scene) -> (T_C_E_hat, valid)",
     )
     ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument(
+        "--cell",
+        default=None,
+        metavar="FILE",
+        help="a cell file (docs/cell.md) or a shipped cell's name (gen3_lite, ur5e): render "
+        "and fit in that cell (default: the shipped Gen3 Lite scene)",
+    )
     ap.add_argument("--poses", type=int, default=20_000, help="fit poses (default 20000)")
     ap.add_argument("--seed", type=int, default=0, help="pose and noise seed (default 0)")
     ap.add_argument(
@@ -120,10 +136,23 @@ def main(argv=None) -> int:
         }
     command = "python distill.py " + " ".join(shlex.quote(a) for a in (argv or sys.argv[1:]))
     t0 = time.time()
+    in_cell = {} if args.cell is None else {"cell": args.cell}
+    if args.cell is not None:
+        from squeeze_jax.robot.cell import load_cell
+
+        try:
+            cell = load_cell(args.cell)  # checked once here; the stages reuse it
+        except ValueError as e:  # CellError names the file and the field
+            ap.error(f"--cell: {e}")
+        print(
+            f"distilling in cell {cell.name!r} ({cell.path}): "
+            f"{'x'.join(map(str, cell.scene.image_size))}, marker {cell.scene.marker_side:g} m",
+            flush=True,
+        )
     try:
         for spec in args.image_estimator:  # the user's own module:function: imported here
             import_image_estimator(spec)
-        jobs = P.plan_jobs(args.image_estimator, args.out, family=args.family)
+        jobs = P.plan_jobs(args.image_estimator, args.out, family=args.family, **in_cell)
     except CollectError as e:
         ap.error(str(e))
     try:
@@ -141,6 +170,7 @@ def main(argv=None) -> int:
             progress=not args.no_progress,
             command=command,
             along=along,
+            **in_cell,
         )
     except (CollectError, SurrogateError, FileNotFoundError, PermissionError) as e:
         print(f"distill.py: error: {e}", file=sys.stderr)

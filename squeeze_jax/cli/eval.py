@@ -29,6 +29,15 @@ Reports are written atomically. A thin CLI over squeeze_jax.evaluation (run, abl
     python eval.py --model runs/mine/agent --render --image-estimator mypkg.pose:estimate
     python eval.py --model runs/inloop --image-estimator mypkg.pose:estimate  # trained with it
 
+A run trained with ``train.py --cell`` is evaluated in its own cell (its ``cell.yaml``):
+``--render`` draws that cell's camera at its resolution and reads the frames with that
+cell's intrinsics and marker side. ``--cell FILE`` is a check, not an override: a cell
+other than the run's (``robot.view.view_sha256``: another camera, resolution, arm or
+marker) is refused, as is a cell for a run trained without one (the shipped Gen3 Lite
+scene) unless it compiles to that scene (``cells/gen3_lite.yaml``).
+
+    python eval.py --model runs/mycell_agent --render --cell cells/mycell.yaml
+
 ``--render`` replaces the jitted surrogate by an image estimator of
 ``squeeze_jax.perception`` on frames from MuJoCo's offscreen renderer:
 
@@ -159,6 +168,13 @@ def _parser():
         metavar="N",
         help="with --render: write MP4 videos of the first N episodes (default 5)",
     )
+    ap.add_argument(
+        "--cell",
+        default=None,
+        metavar="FILE",
+        help="the cell the run trained in (a check: the run is always evaluated in its own "
+        "cell, its cell.yaml; another cell is refused)",
+    )
     ap.add_argument("--ablation", choices=sorted(ABLATIONS), help="train and compare variants")
     ap.add_argument("--ablation-steps", type=int, default=20_000, help="env steps per ablation run")
     return ap
@@ -175,6 +191,31 @@ def _parse_params(ap, items):
         except ValueError:
             ap.error(f"--estimator-param: {k} needs a number, got {v!r}")
     return out
+
+
+def _cell_mismatch(cell_arg, env, model) -> str:
+    """Why ``cell_arg`` is not the cell the run in ``model`` trained in (``env``'s scene),
+    or "" when it is (the same ``view_sha256``)."""
+    from squeeze_jax.robot.cell import load_cell
+    from squeeze_jax.robot.view import view_sha256
+
+    try:
+        cell = load_cell(cell_arg, check=False)
+    except ValueError as e:
+        return str(e)
+    if view_sha256(cell.scene) == view_sha256(env.scene):
+        return ""
+    run = env.config.cell
+    trained = f"its cell {run}" if run else "the shipped Gen3 Lite scene (no --cell)"
+    w, h = env.scene.image_size
+    cw, ch = cell.scene.image_size
+    return (
+        f"{model} trained in {trained} ({w}x{h}, marker {float(env.scene.marker_side):g} m), "
+        f"not in cell {cell.name!r} ({cw}x{ch}, marker {float(cell.scene.marker_side):g} m; "
+        "another camera, resolution, arm or marker). A run is evaluated in its own cell: drop "
+        "--cell, or train in this one with `python train.py --cell "
+        f"{cell_arg} ...`"
+    )
 
 
 def main(argv=None) -> int:
@@ -247,6 +288,11 @@ def main(argv=None) -> int:
             where = f"{args.model / 'config.json'}: env.estimator_params."
         print(f"eval.py: error: {where}{e}", file=sys.stderr)
         return 2
+    if args.cell is not None:
+        bad = _cell_mismatch(args.cell, env, args.model)
+        if bad:
+            print(f"eval.py: error: --cell {args.cell}: {bad}", file=sys.stderr)
+            return 2
     out = args.out or (args.model / "eval")
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,11 @@
     python make_dataset.py --out data/keypoints             # 8000 / 500 / 500 frames
     python make_dataset.py --out data/keypoints --resume    # finish an interrupted run
     python make_dataset.py --out data/keypoints --preview 8 # docs/figures/keypoint_dataset.png
+    python make_dataset.py --cell ur5e --out data/keypoints_ur5e   # a cell's scene
+
+``--cell FILE`` (a cell file, or a shipped cell's name) renders that cell: its arm, its
+camera at its resolution and intrinsics, poses in its data box (``ranges.data``); without
+it the shipped Gen3 Lite scene at 640x480.
 
 ``--preview N`` draws the first N training frames (from the dataset at --out if it is
 complete, else rendered here, identically) and writes nothing else.
@@ -29,6 +34,12 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="render processes")
     p.add_argument("--shard-size", type=int, default=d.shard_size)
     p.add_argument("--nominal-fraction", type=float, default=d.nominal_fraction)
+    p.add_argument(
+        "--cell",
+        default=None,
+        metavar="FILE",
+        help="a cell file (or a shipped cell's name, e.g. ur5e); default the shipped scene",
+    )
     p.add_argument("--resume", action="store_true", help="keep valid shards already written")
     p.add_argument(
         "--preview",
@@ -41,6 +52,10 @@ def main(argv=None) -> int:
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     try:
+        if a.cell is not None:
+            from squeeze_jax.robot.cell import load_cell
+
+            load_cell(dataset.cell_path(a.cell))  # with its checks, once (CellError)
         config = dataset.DatasetConfig(
             train=a.train,
             val=a.val,
@@ -48,6 +63,7 @@ def main(argv=None) -> int:
             seed=a.seed,
             shard_size=a.shard_size,
             nominal_fraction=a.nominal_fraction,
+            cell=a.cell,
         )
     except ValueError as e:
         p.error(str(e))
@@ -69,7 +85,7 @@ def main(argv=None) -> int:
         config,
         workers=a.workers,
         resume=a.resume,
-        command=" ".join(["python", "make_dataset.py", *sys.argv[1:]]),
+        command=" ".join(["python", "make_dataset.py", *(sys.argv[1:] if argv is None else argv)]),
         progress=not a.no_progress,
     )
     print(

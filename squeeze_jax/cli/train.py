@@ -13,8 +13,9 @@ every family but depth (models/README.md says how it was chosen); ``paper``: 20k
 1 update per step, the gripper's points (paper IV-B).
 
 ``--estimator distilled`` trains on a surrogate that ``distill.py`` fitted to an image
-estimator; ``--estimator rendered`` renders every estimate in the loop with the real image
-estimator (slow: for short comparison runs).
+estimator, in the run's cell: one distilled in another cell (``distill.py --cell``, or
+without it the shipped Gen3 Lite scene) is refused. ``--estimator rendered`` renders every
+estimate in the loop with the real image estimator (slow: for short comparison runs).
 
 Writes models/<run>/: config.json, checkpoint.msgpack (after every chunk, atomically),
 log.jsonl, reward_curve.png and policy.msgpack. A thin CLI over squeeze_jax.rl (``run``,
@@ -357,6 +358,24 @@ def resume_conflicts(given: set[str], cfg, disk) -> list[str]:
     return out
 
 
+def check_surrogate_cell(cfg) -> None:
+    """Refuse (``SurrogateError``, a ``ValueError``) a distilled surrogate fitted in another
+    cell than the run's (``--cell``, or the shipped Gen3 Lite scene without it):
+    ``distill.cell.check_scene``, before anything is written."""
+    from squeeze_jax.distill import cell as D
+    from squeeze_jax.distill.model import load
+
+    path = dict(cfg.env.estimator_params)["path"]
+    where = "the shipped Gen3 Lite scene" if cfg.env.cell is None else f"cell {cfg.env.cell}"
+    D.check_scene(
+        load(path).config,
+        D.scene_of(cfg.env.cell, check=True),
+        where=f"--estimator-path {path}",
+        scene_name=f"the run's {where}" + ("" if cfg.env.cell else " (no --cell)"),
+        cell_file=cfg.env.cell,
+    )
+
+
 def main(argv=None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     ap = parser()
@@ -392,6 +411,8 @@ def main(argv=None) -> int:
         if not args.resume:
             cfg.validate()
             estimators.make(args.estimator, args.estimator_seed, **dict(estimator_params(args)))
+            if args.estimator == "distilled":
+                check_surrogate_cell(cfg)
     except ValueError as e:
         ap.error(str(e))
     try:

@@ -3,6 +3,8 @@
     python make_dataset.py                      # data/keypoints: 8000 / 500 / 500 frames
     python train_keypoints.py                   # -> models/keypoint_cnn (the shipped network)
     python train_keypoints.py --steps 200 --out /tmp/kp-test   # a quick try
+    python make_dataset.py --cell ur5e --out data/kp_ur5e
+    python train_keypoints.py --cell ur5e --data data/kp_ur5e --out models/kp_ur5e
 
 Writes to --out: keypoint_net.msgpack (both stages' weights, what
 ``squeeze_jax.perception.keypoints.load_weights`` reads), config.json (the configuration,
@@ -10,6 +12,11 @@ the data, the final validation errors), log.jsonl, loss_curve.png, and checkpoin
 (written atomically at every validation; a run that is interrupted resumes from it when
 started again with the same arguments). A thin CLI over
 ``squeeze_jax.perception.keypoint_training``.
+
+The input sizes follow the dataset (its frames' resolution); the frame shape (H, W) and
+the dataset's cell are recorded in the weights' meta and config.json, and the network
+then reads frames of that size only. ``--cell FILE`` (a cell file or a shipped cell's
+name) must be the cell the dataset was rendered in (an error otherwise).
 """
 
 from __future__ import annotations
@@ -33,6 +40,12 @@ def main(argv=None) -> int:
         "--data", type=Path, default=Path("data/keypoints"), help="make_dataset.py's --out"
     )
     ap.add_argument("--out", type=Path, default=Path("models/keypoint_cnn"))
+    ap.add_argument(
+        "--cell",
+        default=None,
+        metavar="FILE",
+        help="the cell the dataset was rendered in (checked against its meta.json)",
+    )
     for f in dataclasses.fields(KeypointTrainConfig):
         ap.add_argument(
             "--" + f.name.replace("_", "-"), type=type(getattr(d, f.name)), default=None
@@ -59,7 +72,12 @@ def main(argv=None) -> int:
     t0 = time.time()
     try:
         final = keypoint_training.run(
-            cfg, args.data, args.out, progress=not args.no_progress, command=command.strip()
+            cfg,
+            args.data,
+            args.out,
+            progress=not args.no_progress,
+            command=command.strip(),
+            cell=args.cell,
         )
     except (DatasetError, FileNotFoundError, ValueError) as e:
         print(f"train_keypoints.py: error: {e}", file=sys.stderr)

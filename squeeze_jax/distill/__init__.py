@@ -12,15 +12,18 @@ In the order the data flows:
   "distilled").
 * ``validate``: the surrogate against the real estimator on held-out poses and moves.
 * ``along``: samples along an agent's own trajectories, for a DAgger-style refit.
+* ``cell``: the cell a surrogate was distilled in (``distill.py --cell``: its record in
+  ``config.json``, ``view_sha256``) and the refusal to use it in another.
 * ``pipeline``: all of it for ``distill.py``.
 """
 
-from squeeze_jax.distill import along, collect, model, pipeline, plan, surrogate, validate
+from squeeze_jax.distill import along, cell, collect, model, pipeline, plan, surrogate, validate
 from squeeze_jax.distill.model import SurrogateError, load
 
 __all__ = [
     "SurrogateError",
     "along",
+    "cell",
     "collect",
     "load",
     "model",

@@ -12,6 +12,12 @@ wrongly shaped pose, or a rotation that is not one, gives that sample ``valid = 
 with a status code (``STATUS``, ``image_estimators.run_estimator``), and the collection
 goes on. Two optional attributes say how to render for it: ``needs_depth`` (default True)
 and ``needs_marker`` (default False; the registered ``marker`` estimator sets it).
+
+``cell`` (a cell file or a shipped cell's name, ``distill.py --cell``): the frames are
+rendered in that cell's scene (its camera pose, intrinsics and resolution, arm and
+marker) and the estimators read them with that scene (its K and marker side); the
+shards record the cell's ``view_sha256`` and resume only for it. Without one, the
+shipped Gen3 Lite scene.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from squeeze_jax.core import io
+from squeeze_jax.distill.cell import scene_of, view_sha256
 from squeeze_jax.perception.image_estimators import (
     IMAGE_ESTIMATORS,
     STATUS,
@@ -86,17 +93,28 @@ def frame_seed(seed: int, split: int, index, draw) -> np.ndarray:
 _W: dict = {}
 
 
-def _init_worker(specs, marker, depth, color_sigma, depth_sigma_m, renderer=None, imports=()):
+def _init_worker(
+    specs,
+    marker,
+    depth,
+    color_sigma,
+    depth_sigma_m,
+    renderer=None,
+    imports=(),
+    cell=None,
+    scene=None,
+):
     """Per process: the scene, the estimators and a renderer (MuJoCo's unless given).
     ``imports``: the specs the parent imported explicitly (``import_image_estimator``),
-    imported again in a spawned worker, whose registry starts empty."""
+    imported again in a spawned worker, whose registry starts empty. The scene is
+    ``scene`` if given (one process), else ``cell``'s (a spawned worker loads the cell
+    file), else the shipped one."""
     os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
     from squeeze_jax.perception.render import Renderer, RenderError
-    from squeeze_jax.robot.scene import load_scene
 
     for spec in imports:
         import_image_estimator(spec)
-    _W["scene"] = load_scene()
+    _W["scene"] = scene if scene is not None else scene_of(cell)
     _W["estimators"] = [resolve(s) for s in specs]
     _W["depth"] = depth
     _W["noise"] = (color_sigma, depth_sigma_m)
@@ -136,8 +154,8 @@ def _run_shard(task):
     return task["index"], {"T_hat": T_hat, "valid": valid, "status": status}, messages
 
 
-def _run_local(specs, marker, depth, noise, tasks, renderer=None):
-    _init_worker(specs, marker, depth, *noise, renderer=renderer)
+def _run_local(specs, marker, depth, noise, tasks, renderer=None, scene=None):
+    _init_worker(specs, marker, depth, *noise, renderer=renderer, scene=scene)
     for t in tasks:
         yield _run_shard(t)
 
@@ -145,21 +163,28 @@ def _run_local(specs, marker, depth, noise, tasks, renderer=None):
 # --------------------------------------------------------------------------- shards
 
 
-def _shard_ok(path: Path, q, seeds, marker: bool, depth: bool) -> bool:
+def _shard_ok(path: Path, q, seeds, marker: bool, depth: bool, view: str | None = None) -> bool:
     """Whether ``path`` holds the samples of ``q`` and ``seeds`` rendered with (``marker``,
     ``depth``) (a shard written before the render settings were stored passes on q and
-    seeds alone)."""
+    seeds alone) in the cell of ``view_sha256`` ``view`` (``None``: the shipped scene, whose
+    shards store none)."""
     try:
         with np.load(path) as z:
             rendered = all(
                 k not in z.files or bool(z[k]) == v
                 for k, v in (("marker", marker), ("depth", depth))
             )
+            same_cell = (
+                "view_sha256" not in z.files
+                if view is None
+                else "view_sha256" in z.files and str(z["view_sha256"]) == view
+            )
             return (
                 int(z["format"]) == _SHARD_FORMAT
                 and np.array_equal(z["q"], q)
                 and np.array_equal(z["seeds"], seeds)
                 and rendered
+                and same_cell
             )
     except Exception:  # noqa: BLE001 - a torn or foreign file is redone
         return False
@@ -180,6 +205,7 @@ def collect(
     progress: bool = True,
     renderer=None,
     stop_invalid: int | None = STOP_INVALID,
+    cell=None,
 ) -> list[dict]:
     """Render every ``q[i]`` with noise seed ``seeds[i]``, run each estimator of ``specs``
     on the frame, and write ``<out_dirs[j]>/samples/<split>_XXXX.npz`` shards.
@@ -196,6 +222,9 @@ def collect(
     statuses seen and the likely cause (an estimator that reads the marker plate or the
     depth image rendered without it: ``needs_marker`` / ``needs_depth``); that estimator's
     shards written by this call are removed, so that a fixed estimator is rerun on them.
+
+    ``cell``: render and estimate in that cell (a cell file or a shipped cell's name; see
+    the module docstring); ``T_C_E`` defaults to the truth in its scene.
     """
     from squeeze_jax.perception.render import COLOR_SIGMA, DEPTH_SIGMA_M
 
@@ -216,8 +245,12 @@ def collect(
         COLOR_SIGMA if color_sigma is None else float(color_sigma),
         DEPTH_SIGMA_M if depth_sigma_m is None else float(depth_sigma_m),
     )
+    scene = scene_of(cell, check=True)
+    view = None if cell is None else view_sha256(scene)
+    if q.shape[1] != scene.n_joints:
+        raise CollectError(f"q: {scene.n_joints} joints per row for this scene, got {q.shape[1]}")
     if T_C_E is None:
-        T_C_E = true_T_C_E(q)
+        T_C_E = true_T_C_E(q, scene)
     shards = [io.ShardSet(Path(d) / "samples", prefix=f"{split}_", digits=4) for d in out_dirs]
     dirs = [Path(sh.folder) for sh in shards]
     for d in dirs:
@@ -226,7 +259,7 @@ def collect(
     for k, s in enumerate(range(0, len(q), shard_size)):
         qq, ss = q[s : s + shard_size], seeds[s : s + shard_size]
         paths = [sh.path(k) for sh in shards]
-        if all(_shard_ok(p, qq, ss, marker, depth) for p in paths):
+        if all(_shard_ok(p, qq, ss, marker, depth, view) for p in paths):
             done += len(qq)
             continue
         tasks.append({"index": k, "start": s, "q": qq, "seeds": ss, "paths": paths})
@@ -291,6 +324,7 @@ def collect(
                     "status": res["status"][j],
                     "marker": np.bool_(marker),
                     "depth": np.bool_(depth),
+                    **({} if view is None else {"view_sha256": np.str_(view)}),
                 },
             )
             written[j].append(p)
@@ -310,8 +344,8 @@ def collect(
         tasks,
         workers=workers if renderer is None and by_name else 1,
         initializer=_init_worker,
-        initargs=(list(specs), marker, depth, *noise, None, imports),
-        local=lambda ts: _run_local(specs_w, marker, depth, noise, ts, renderer),
+        initargs=(list(specs), marker, depth, *noise, None, imports, _cell_arg(cell)),
+        local=lambda ts: _run_local(specs_w, marker, depth, noise, ts, renderer, scene),
     )
     with contextlib.closing(results):  # a stop ends the worker processes at once
         for out in results:
@@ -367,13 +401,22 @@ def _all_invalid_message(spec, est, j, n, status, marker, depth, messages) -> st
     return " ".join(lines)
 
 
-def true_T_C_E(q) -> np.ndarray:
+def _cell_arg(cell):
+    """``cell`` as a spawned worker can load it: the file's path (or the name given)."""
+    if cell is None or isinstance(cell, str | os.PathLike):
+        return None if cell is None else str(cell)
+    if getattr(cell, "path", None) is None:
+        raise CollectError("cell: a cell file or a shipped cell's name (a worker loads it)")
+    return str(cell.path)
+
+
+def true_T_C_E(q, scene=None) -> np.ndarray:
+    """``T_C_R @ fk(q)`` (N, 4, 4) float64 in ``scene`` (default: the shipped one)."""
     import jax
 
     from squeeze_jax.robot import kinematics
-    from squeeze_jax.robot.scene import load_scene
 
-    scene = load_scene()
+    scene = scene_of(None) if scene is None else scene
     fk = jax.jit(jax.vmap(lambda qq: scene.T_C_R @ kinematics.fk_unchecked(scene, qq)))
     return np.asarray(fk(np.asarray(q, np.float32)), np.float64)
 

@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 FORMAT = 1
-N_FEATURES = 18  # t_C (3), R_C_E (9), q (6)
+N_FEATURES = 18  # t_C (3), R_C_E (9), q (6); an arm of n joints has 12 + n
 
 
 class SurrogateError(ValueError):
@@ -184,7 +184,7 @@ def fit(
     n = len(tr)
     steps = steps or int(np.clip(40 * n // batch * 5, 2000, 6000))
     model = ErrorModel(tuple(hidden))
-    params = model.init(jax.random.PRNGKey(seed), jnp.zeros((1, N_FEATURES)))
+    params = model.init(jax.random.PRNGKey(seed), jnp.zeros((1, x.shape[1])))
     sched = optax.cosine_decay_schedule(lr, steps, alpha=0.02)
     opt = optax.adam(sched)
     opt_state = opt.init(params)
@@ -315,8 +315,8 @@ def load(folder) -> Surrogate:
         ok = (
             cfg.get("format") == FORMAT
             and cfg.get("kind") == "distilled"
-            and len(m["x_mean"]) == N_FEATURES
-            and len(m["x_std"]) == N_FEATURES
+            and len(m["x_mean"]) >= N_FEATURES  # 12 + the arm's joints (6 or more)
+            and len(m["x_std"]) == len(m["x_mean"])
             and len(m["scale"]) == 6
         )
     except (ValueError, KeyError, TypeError) as e:
@@ -324,7 +324,7 @@ def load(folder) -> Surrogate:
     if not ok:
         raise SurrogateError(f"{cfg_path}: not a distilled-surrogate config of format {FORMAT}")
     template = ErrorModel(tuple(m["hidden"])).init(
-        jax.random.PRNGKey(0), jnp.zeros((1, N_FEATURES))
+        jax.random.PRNGKey(0), jnp.zeros((1, len(m["x_mean"])))
     )
     try:
         params = serialization.from_bytes(template, w_path.read_bytes())

@@ -3,6 +3,13 @@
 Each estimator gets a folder; estimators that read the same frames are collected together
 (one render per sample). Every stage writes its files atomically and the sample shards
 resume, so rerunning the command after an interruption redoes only what is missing.
+
+``cell`` (``distill.py --cell FILE``): everything happens in that cell: the poses are its
+scene's in its boxes (``plan``), the frames are rendered with its camera and read with its
+intrinsics and marker side (``collect``), the moves are its environment's with its step
+sizes (where the cell gives them), the validation's hand-eye errors are against its
+camera, and ``config.json`` records it (``cell.cell_record``), so that the distilled
+estimator refuses any other cell. Without one, the shipped Gen3 Lite scene, as before.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from squeeze_jax.distill import cell as D
 from squeeze_jax.distill import collect as C
 from squeeze_jax.distill import plan
 from squeeze_jax.estimators import families
@@ -28,15 +36,25 @@ class Job:
     family: str
     marker: bool
     depth: bool
+    # The cell's action steps (step_t m, step_r rad) where it gives them (None: the family's).
+    cell_steps: tuple = (None, None)
 
     @property
     def steps(self) -> tuple[float, float]:
         _, st, sr = families.FAMILIES[self.family]
-        return float(st), float(sr)
+        ct, cr = self.cell_steps
+        return float(st if ct is None else ct), float(sr if cr is None else cr)
 
 
-def plan_jobs(specs, out, family=None) -> list[Job]:
+def plan_jobs(specs, out, family=None, cell=None) -> list[Job]:
+    """One ``Job`` per image estimator of ``specs`` (its folder under ``out``, its family,
+    how to render for it); with ``cell``, its step sizes are the cell's where it gives
+    them (as ``train.py --cell`` takes them)."""
     specs = list(specs)
+    steps = (None, None)
+    if cell is not None:
+        c = D.load(cell)
+        steps = (c.step_t, c.step_r)
     if len(set(specs)) != len(specs):
         raise C.CollectError(f"image estimator: listed twice in {specs}")
     jobs = []
@@ -47,7 +65,7 @@ def plan_jobs(specs, out, family=None) -> list[Job]:
             raise C.CollectError(f"family: one of {sorted(families.FAMILIES)}, got {fam!r}")
         name = C.spec_name(s)
         folder = Path(out) if len(specs) == 1 else Path(out) / name
-        jobs.append(Job(s, name, folder, fam, *C.render_settings(est)))
+        jobs.append(Job(s, name, folder, fam, *C.render_settings(est), cell_steps=steps))
     return jobs
 
 
@@ -59,18 +77,32 @@ def _groups(jobs):
 
 
 def collect_all(
-    jobs, *, seed, poses, repeat, draws, heldout, move_starts, workers, progress, renderer=None
+    jobs,
+    *,
+    seed,
+    poses,
+    repeat,
+    draws,
+    heldout,
+    move_starts,
+    workers,
+    progress,
+    renderer=None,
+    cell=None,
 ):
-    """Render and estimate the three sample sets for every job; returns per job name
-    {"train": samples, "heldout": samples, "moves": samples} and the plans."""
+    """Render and estimate the three sample sets for every job (in ``cell``, if given);
+    returns per job name {"train": samples, "heldout": samples, "moves": samples} and the
+    plans."""
+    # The cell only where given: without one, every call is the one it always was.
+    in_cell = {} if cell is None else {"cell": D.load(cell)}
     sets = {
-        "train": plan.train_set(seed, poses, repeat, draws),
-        "heldout": plan.heldout_set(seed, heldout),
+        "train": plan.train_set(seed, poses, repeat, draws, **in_cell),
+        "heldout": plan.heldout_set(seed, heldout, **in_cell),
     }
     out: dict = {j.name: {} for j in jobs}
     for group in _groups(jobs):
         steps = sorted({j.steps for j in group})
-        sets_g = dict(sets, moves=plan.move_set(seed, move_starts, steps))
+        sets_g = dict(sets, moves=plan.move_set(seed, move_starts, steps, **in_cell))
         for split, s in sets_g.items():
             res = C.collect(
                 [j.spec for j in group],
@@ -81,6 +113,7 @@ def collect_all(
                 workers=workers,
                 progress=progress,
                 renderer=renderer,
+                **({} if cell is None else {"cell": cell}),
             )
             for j, r in zip(group, res):
                 r.update(pose_index=s.pose_index, draw=s.draw)
@@ -108,6 +141,7 @@ def run(
     command="",
     renderer=None,
     along=None,
+    cell=None,
 ):
     """Collect, fit and validate every job; returns the collected data per job name.
 
@@ -115,7 +149,9 @@ def run(
     to ``model.fit`` (e.g. a smaller ``hidden``). ``along``: ``{"policy": run folder,
     "episodes": N, "states": M, "round": r}`` also renders the states that agent visits
     on its surrogate and the 12 moves from each (``along.along_set``), and fits to the
-    base samples and those together."""
+    base samples and those together. ``cell``: a cell file or a shipped cell's name (or a
+    ``Cell`` with its file) to distil in (see the module docstring)."""
+    record = None if cell is None else D.cell_record(cell, None if hasattr(cell, "scene") else cell)
     data = collect_all(
         jobs,
         seed=seed,
@@ -127,10 +163,18 @@ def run(
         workers=workers,
         progress=progress,
         renderer=renderer,
+        cell=cell,
     )
     if along is not None:
         _collect_along(
-            jobs, data, along, seed=seed, workers=workers, progress=progress, renderer=renderer
+            jobs,
+            data,
+            along,
+            seed=seed,
+            workers=workers,
+            progress=progress,
+            renderer=renderer,
+            cell=cell,
         )
     for j in jobs:
         d = data[j.name]
@@ -164,6 +208,8 @@ def run(
             "move_steps": d["move_steps"],
             "command": command,
         }
+        if record is not None:
+            settings["cell"] = record
         train = d["train"]
         if along is not None:
             settings["along"] = {
@@ -183,7 +229,10 @@ def run(
             )
         except model.SurrogateError as e:
             raise model.SurrogateError(_fit_failure(j, train, e)) from e
-        validate.validate_and_save(j.folder, fitted, d, j.steps)
+        if cell is None:
+            validate.validate_and_save(j.folder, fitted, d, j.steps)
+        else:
+            validate.validate_and_save(j.folder, fitted, d, j.steps, scene=D.load(cell).scene)
     return data
 
 
@@ -201,10 +250,22 @@ def _fit_failure(job, train, e) -> str:
     ).strip()
 
 
-def _collect_along(jobs, data, along, *, seed, workers, progress, renderer):
+def _collect_along(jobs, data, along, *, seed, workers, progress, renderer, cell=None):
     """Render the agent's visited states and their moves for every job (``data[name]
-    ["along"]``, with ``along_plan``)."""
+    ["along"]``, with ``along_plan``); the agent must have trained in the same cell."""
     from squeeze_jax.distill.along import along_set
+    from squeeze_jax.rl.run_config import read_config
+
+    agent_cell = read_config(Path(along["policy"]) / "config.json").env.cell
+    if agent_cell is not None and (Path(along["policy"]) / "cell.yaml").exists():
+        agent_cell = str(Path(along["policy"]) / "cell.yaml")  # as load_policy reads it
+    if D.view_sha256(D.scene_of(agent_cell)) != D.view_sha256(D.scene_of(cell)):
+        here = "the shipped Gen3 Lite scene" if cell is None else f"cell {cell}"
+        there = "the shipped Gen3 Lite scene" if agent_cell is None else f"cell {agent_cell}"
+        raise C.CollectError(
+            f"--along: {along['policy']} trained in {there}, not in {here}: its visited "
+            "states belong to another camera"
+        )
 
     s = along_set(
         along["policy"],
@@ -223,6 +284,7 @@ def _collect_along(jobs, data, along, *, seed, workers, progress, renderer):
             workers=workers,
             progress=progress,
             renderer=renderer,
+            **({} if cell is None else {"cell": cell}),
         )
         for j, r in zip(group, res):
             r.update(pose_index=s.pose_index, draw=s.draw)

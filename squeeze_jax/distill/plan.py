@@ -11,6 +11,11 @@
 
 Pose keys are ``PRNGKey(seed * 10 + 1)`` (train), ``+ 2`` (held-out) and ``+ 3`` (moves):
 disjoint from training, evaluation (``PRNGKey(1_000_003 + s)``) and validation keys.
+
+``cell`` (a ``Cell``, ``distill.py --cell``): the poses are drawn in that cell's scene, its
+data-generation box (``cell.data_ranges``) for the fit and held-out sets and its episode
+box (``cell.ranges``) for the move set's starts, with the same keys and the same block
+scheme as ``dataset.sample_poses``. Without one, the shipped scene and boxes, as before.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["SampleSet", "train_set", "heldout_set", "move_set", "SPLITS"]
+__all__ = ["SampleSet", "train_set", "heldout_set", "move_set", "sample_cell_poses", "SPLITS"]
 
 SPLITS = {"train": 0, "heldout": 1, "moves": 2}
 
@@ -49,32 +54,66 @@ def _expand(q_pose, draws_per_pose, seed, split) -> SampleSet:
     return SampleSet(q_pose[idx], idx, draw, seeds, {})
 
 
-def train_set(seed: int, n: int, n_repeat: int = 500, draws: int = 3) -> SampleSet:
+_JITTED: dict = {}  # the jitted samplers and move environments, kept for the process
+
+
+def _cell_sampler(cell, block: int):
+    """The jitted ``sample_initial`` of ``cell``'s scene in its data box (kept per cell)."""
+    import jax
+
+    from squeeze_jax.distill.cell import view_sha256
+    from squeeze_jax.robot import sampling
+
+    r = cell.data_ranges
+    k = ("cell_sampler", view_sha256(cell.scene), tuple(r.low), tuple(r.high), block)
+    if k not in _JITTED:
+        scene = cell.scene
+        _JITTED[k] = jax.jit(lambda key: sampling.sample_initial(scene, key, block, ranges=r))
+    return _JITTED[k]
+
+
+def sample_cell_poses(cell, key_seed: int, n: int, block: int = 256, max_blocks: int = 10000):
+    """``n`` valid configurations of ``cell``'s scene in its data box, as
+    ``dataset.sample_poses`` draws them in the shipped scene (block ``b`` from
+    ``fold_in(PRNGKey(key_seed), b)``, invalid samples dropped): q (n, n_joints) and pose6
+    (n, 6), float64."""
+    from squeeze_jax.robot import sampling
+
+    f = _cell_sampler(cell, block)
+    return sampling.collect_valid(
+        f, key_seed, n, cell.scene.n_joints, max_blocks=max_blocks, who="sample_cell_poses"
+    )
+
+
+def _poses(seed: int, split: str, n: int, cell):
+    if cell is not None:
+        return sample_cell_poses(cell, _pose_key(seed, split), n)
     from squeeze_jax.perception.dataset import DATA_RANGES, sample_poses
 
-    q, pose6 = sample_poses(_pose_key(seed, "train"), n, DATA_RANGES)
+    return sample_poses(_pose_key(seed, split), n, DATA_RANGES)
+
+
+def train_set(seed: int, n: int, n_repeat: int = 500, draws: int = 3, *, cell=None) -> SampleSet:
+    q, pose6 = _poses(seed, "train", n, cell)
     per = np.ones(n, int)
     per[: min(n_repeat, n)] = draws
     s = _expand(q, per, seed, "train")
     return s._replace(extra={"pose6": pose6})
 
 
-def heldout_set(seed: int, n: int = 1000, draws: int = 2) -> SampleSet:
-    from squeeze_jax.perception.dataset import DATA_RANGES, sample_poses
-
-    q, pose6 = sample_poses(_pose_key(seed, "heldout"), n, DATA_RANGES)
+def heldout_set(seed: int, n: int = 1000, draws: int = 2, *, cell=None) -> SampleSet:
+    q, pose6 = _poses(seed, "heldout", n, cell)
     s = _expand(q, np.full(n, draws), seed, "heldout")
     return s._replace(extra={"pose6": pose6})
 
 
-_JITTED: dict = {}
-
-
 def move_set(
-    seed: int, n_starts: int, steps: list[tuple[float, float]], draws: int = 2
+    seed: int, n_starts: int, steps: list[tuple[float, float]], draws: int = 2, *, cell=None
 ) -> SampleSet:
     """Start poses and their moves. ``steps`` lists (step_t m, step_r rad) settings; the 6
-    translation moves are shared between settings with the same step_t.
+    translation moves are shared between settings with the same step_t. ``cell``: the
+    starts and moves are ``env.reset``'s and ``env.move``'s in that cell (its scene and
+    episode box), as ``train.py --cell`` builds the environment.
 
     ``extra``: ``configs`` (n_starts, C, 6) the start (column 0) and moved configurations;
     ``feasible`` (n_starts, C); ``moves`` {(step_t, step_r): (12,) column of each action}.
@@ -88,8 +127,24 @@ def move_set(
     state0 = None
     for st, sr in steps:
         k = ("move_env", float(st), float(sr))
+        if cell is not None:
+            from squeeze_jax.distill.cell import view_sha256
+
+            k += (view_sha256(cell.scene), tuple(cell.ranges.low), tuple(cell.ranges.high))
         if k not in _JITTED:  # kept for the process: a second move set retraces nothing
-            env = make_env(EnvConfig(estimator="zero_shot", step_t=float(st), step_r=float(sr)))
+            if cell is None:
+                env = make_env(EnvConfig(estimator="zero_shot", step_t=float(st), step_r=float(sr)))
+            else:
+                env = make_env(
+                    EnvConfig(
+                        estimator="zero_shot",
+                        ranges=cell.ranges,
+                        obs_ref_rpy_R=cell.obs_ref_rpy_R,
+                        step_t=float(st),
+                        step_r=float(sr),
+                    ),
+                    scene=cell.scene,
+                )
             _JITTED[k] = (
                 jax.jit(jax.vmap(env.reset)),
                 jax.jit(jax.vmap(env.move, in_axes=(0, None))),
@@ -109,8 +164,8 @@ def move_set(
                 feas.append(np.asarray(m.feasible, bool))
             table.append(cols[tag])
         moves[(float(st), float(sr))] = np.array(table)
-    configs = np.stack(qs, 1)  # (n_starts, C, 6)
+    configs = np.stack(qs, 1)  # (n_starts, C, n_joints)
     feasible = np.stack(feas, 1)
     C = configs.shape[1]
-    s = _expand(configs.reshape(-1, 6), np.full(n_starts * C, draws), seed, "moves")
+    s = _expand(configs.reshape(-1, configs.shape[-1]), np.full(n_starts * C, draws), seed, "moves")
     return s._replace(extra={"configs": configs, "feasible": feasible, "moves": moves})

@@ -14,6 +14,10 @@ estimator does at a pose, a reward without the draw-to-draw noise that a learner
 otherwise have to average out (``docs/distill.md``, "The systematic field as the training
 signal").
 
+The surrogate belongs to the cell it was distilled in (``distill.cell``): the first
+concrete scene the estimator is called with (the environment's, eagerly or as a constant
+inside ``jit``) must be that cell's, else it raises ``SurrogateError`` naming both.
+
 This module registers the name "distilled" in the estimator registry
 (``estimators.registry``); its family is the one recorded in the folder's ``config.json``.
 """
@@ -26,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from squeeze_jax.distill import cell as D
 from squeeze_jax.distill import model as M
 from squeeze_jax.estimators import registry as estimator_registry
 from squeeze_jax.robot import kinematics
@@ -67,11 +72,24 @@ def make_estimator(path, seed: int = 0, noise: float = 1.0, failures: float = 1.
     noise, failures = float(noise), float(failures)
     sur = M.load(path)
     cfg = sur.config
+    checked: list = []  # the scenes found to be the surrogate's cell (held: ids stay unique)
+
+    def check(scene):
+        """Refuse a scene of another cell, once per concrete scene (a traced one, a
+        ``jit`` argument, cannot be hashed and is let through)."""
+        if any(s is scene for s in checked):
+            return
+        arrays = (scene.T_C_R, scene.K, scene.T_parent, scene.T_6_M, scene.T_6_E)
+        if any(isinstance(a, jax.core.Tracer) for a in arrays):
+            return
+        D.check_scene(cfg, scene, where=str(path))
+        checked[:] = checked[-7:] + [scene]
 
     def measure(key, scene, q):
         return {"key": key}
 
     def solve(scene, q, m):
+        check(scene)
         T_C_E = scene.T_C_R @ kinematics.fk_unchecked(scene, q)
         xi, valid = sample_error(sur, m["key"], T_C_E, q, noise, failures)
         xi = xi.astype(T_C_E.dtype)

@@ -31,6 +31,7 @@ from squeeze_jax.core import io
 from squeeze_jax.core.plotting import pyplot, save_figure
 from squeeze_jax.core.stats import spearman
 from squeeze_jax.distill import model as M
+from squeeze_jax.distill.cell import scene_of
 from squeeze_jax.distill.surrogate import sample_error
 
 __all__ = [
@@ -156,11 +157,12 @@ def _share(x1, x2):
     return float(np.mean(1 - within / np.maximum(total, 1e-30)))
 
 
-def validate(sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: int = 0) -> dict:
-    """Validation numbers (see module doc) from collected ``heldout`` and ``moves`` samples."""
-    from squeeze_jax.robot.scene import load_scene
-
-    T_C_R = np.asarray(load_scene().T_C_R, np.float64)
+def validate(
+    sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: int = 0, scene=None
+) -> dict:
+    """Validation numbers (see module doc) from collected ``heldout`` and ``moves`` samples
+    in ``scene`` (default: the shipped one; a cell's for ``distill.py --cell``)."""
+    T_C_R = np.asarray(scene_of(None).T_C_R if scene is None else scene.T_C_R, np.float64)
     key = jax.random.PRNGKey(9_100_000 + seed)
     k_pose, k_dist, k_move = jax.random.split(key, 3)
     out: dict = {}
@@ -171,7 +173,7 @@ def validate(sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: in
     n_pose = int(pidx.max()) + 1
     first = draw == 0
     T_pose = np.zeros((n_pose, 4, 4))
-    q_pose = np.zeros((n_pose, 6))
+    q_pose = np.zeros((n_pose, np.shape(h["q"])[1]))
     T_pose[pidx[first]] = h["T_C_E"][first]
     q_pose[pidx[first]] = h["q"][first]
     et, er, he = errors(h["T_C_E"], h["T_hat"], T_C_R)
@@ -248,7 +250,7 @@ def validate(sur: M.Surrogate, data: dict, steps, *, n_draws: int = 32, seed: in
     first = mdraw == 0
     T_cfg = np.zeros((S * Cn, 4, 4))
     T_cfg[mp[first]] = mv["T_C_E"][first]
-    Tm, vm = surrogate_draws(sur, k_move, T_cfg, configs.reshape(-1, 6), n_draws)
+    Tm, vm = surrogate_draws(sur, k_move, T_cfg, configs.reshape(-1, configs.shape[-1]), n_draws)
     _, _, she_m = errors(T_cfg[None], Tm, T_C_R)
     s_typ = median_valid(she_m, vm).reshape(S, Cn)
     real_m = np.nanmean(d, 0)
@@ -349,10 +351,8 @@ def to_markdown(name: str, val: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(folder: Path, sur: M.Surrogate, data: dict, val: dict) -> None:
+def plot(folder: Path, sur: M.Surrogate, data: dict, val: dict, scene=None) -> None:
     """fit.png: the fit's NLL curve, and real vs surrogate hand-eye εt distributions."""
-    from squeeze_jax.robot.scene import load_scene
-
     plt = pyplot()
 
     rows = [json.loads(x) for x in (folder / "fit_log.jsonl").read_text().splitlines() if x]
@@ -365,7 +365,7 @@ def plot(folder: Path, sur: M.Surrogate, data: dict, val: dict) -> None:
     ax[0].legend()
     ax[0].grid(alpha=0.3)
     h = data["heldout"]
-    T_C_R = np.asarray(load_scene().T_C_R, np.float64)
+    T_C_R = np.asarray(scene_of(None).T_C_R if scene is None else scene.T_C_R, np.float64)
     _, _, he = errors(h["T_C_E"], h["T_hat"], T_C_R)
     v = np.asarray(h["valid"], bool)
     first = np.asarray(h["draw"]) == 0
@@ -386,13 +386,15 @@ def plot(folder: Path, sur: M.Surrogate, data: dict, val: dict) -> None:
     plt.close(fig)
 
 
-def validate_and_save(folder, sur: M.Surrogate, data: dict, steps) -> dict:
+def validate_and_save(folder, sur: M.Surrogate, data: dict, steps, scene=None) -> dict:
+    """``validate`` (in ``scene``, default the shipped one), then validation.json,
+    validation.md and fit.png in ``folder``."""
     folder = Path(folder)
-    val = validate(sur, data, steps)
+    val = validate(sur, data, steps, scene=scene)
     name = sur.config.get("name", folder.name)
     io.write_json(folder / "validation.json", val)
     md = to_markdown(name, val)
     io.write_text(folder / "validation.md", md)
-    plot(folder, sur, data, val)
+    plot(folder, sur, data, val, scene)
     print(md, flush=True)
     return val

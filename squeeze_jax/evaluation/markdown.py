@@ -54,6 +54,17 @@ def to_markdown(rep: dict, title: str = "Evaluation report", figures: bool = Tru
         f"estimator seed {meta['estimator_seed']}. Produced by `{meta['command']}` "
         f"in {meta['seconds']:.0f} s.",
         "",
+    ]
+    cell = meta.get("cell")
+    if cell:
+        w, h = cell["image_size"]
+        file = cell.get("trained_with") or cell["file"]
+        lines += [
+            f"Cell: `{cell['name']}` (`{file}`, evaluated from `{cell['file']}`), camera "
+            f"{w}x{h}, marker {cell['marker_side']:g} m: the cell the agent trained in.",
+            "",
+        ]
+    lines += [
         "Methods: the initial pose alone; " + "; ".join(ran) + ".",
         "",
     ]
@@ -217,16 +228,18 @@ def rendered_section(
     valid_initial: float,
     valid_final: float,
     video: int = 0,
+    image_size=(640, 480),
 ) -> list[str]:
     """The lines a rendered-image report.md adds after its tables: the pipeline ``name``
-    read the images with, what the agent was trained with (``trained_with``, see
-    ``trained_on``), the valid estimates' shares,
+    read the images with (on ``image_size`` frames, the scene's), what the agent was
+    trained with (``trained_with``, see ``trained_on``), the valid estimates' shares,
     and the videos (``video`` episodes)."""
+    w, h = (int(v) for v in image_size)
     extra = [
         "",
         "## Rendered pipeline",
         "",
-        f"Every estimate comes from a rendered 640x480 image ({backend} backend, "
+        f"Every estimate comes from a rendered {w}x{h} image ({backend} backend, "
         f"colour noise σ {color_sigma}): {PIPELINE_TEXT.get(name, name + '.')} "
         f"The agent was trained with the {trained_with} only. Valid estimates: "
         f"{100 * valid_initial:.1f} % at the initial poses, "

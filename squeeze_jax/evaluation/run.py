@@ -58,6 +58,7 @@ __all__ = [
     "RENDERED_METHODS",
     "PIPELINES",
     "evaluation_env_config",
+    "cell_meta",
     "report_meta",
     "train_command",
     "run_surrogate",
@@ -143,9 +144,34 @@ def train_command(model: Path):
     return p.read_text().strip() if p.exists() else None
 
 
-def report_meta(opts: EvalOptions, estimator, estimator_seed, estimator_params) -> dict:
-    """report.json's "meta": what was evaluated, with which keys and commands."""
+def cell_meta(env, model=None) -> dict | None:
+    """report.json's ``meta.cell`` of an agent trained in a cell (``env.config.cell``):
+    its name, the file it was evaluated from (the run's ``cell.yaml``), the file the run
+    trained with (``trained_with``: ``model``'s config.json), image size, marker side and
+    ``view_sha256``; ``None`` for the shipped scene (no key in the report)."""
+    if env.config.cell is None:
+        return None
+    from squeeze_jax.rl.run_config import read_config
+    from squeeze_jax.robot.cell import load_cell
+    from squeeze_jax.robot.view import view_sha256
+
+    cell = load_cell(env.config.cell, check=False)
+    cfg_path = None if model is None else Path(model) / "config.json"
+    trained = read_config(cfg_path).env.cell if cfg_path and cfg_path.is_file() else None
     return {
+        "name": cell.name,
+        "file": str(env.config.cell),
+        "trained_with": None if trained is None else str(trained),
+        "image_size": [int(v) for v in env.scene.image_size],
+        "marker_side": float(env.scene.marker_side),
+        "view_sha256": view_sha256(env.scene),
+    }
+
+
+def report_meta(opts: EvalOptions, estimator, estimator_seed, estimator_params, cell=None) -> dict:
+    """report.json's "meta": what was evaluated, with which keys and commands (and
+    ``cell``, ``cell_meta``'s, where the agent trained in one)."""
+    meta = {
         "model": str(opts.model),
         "estimator": estimator,
         "estimator_seed": estimator_seed,
@@ -157,6 +183,9 @@ def report_meta(opts: EvalOptions, estimator, estimator_seed, estimator_params) 
         "command": opts.command,
         "train_command": train_command(opts.model),
     }
+    if cell is not None:
+        meta["cell"] = cell
+    return meta
 
 
 def run_surrogate(opts: EvalOptions, policy, env, out: Path, *, verbose: bool = True) -> dict:
@@ -192,7 +221,11 @@ def run_surrogate(opts: EvalOptions, policy, env, out: Path, *, verbose: bool = 
     if verbose:
         print(f"  {', '.join(methods)}: {time.time() - t:.1f} s (one compiled rollout)", flush=True)
     meta = report_meta(
-        opts, env_cfg.estimator, env_cfg.estimator_seed, dict(env_cfg.estimator_params)
+        opts,
+        env_cfg.estimator,
+        env_cfg.estimator_seed,
+        dict(env_cfg.estimator_params),
+        cell=cell_meta(env, opts.model),
     )
     rep = build_report(env, rollouts, meta, multi_pose_k=opts.multi_pose)
     family = family_of(env_cfg.estimator, env_cfg.estimator_params)
@@ -332,6 +365,7 @@ def run_rendered(
         f"{name}, rendered images",
         env.config.estimator_seed,
         {"color_sigma": est.color_sigma},
+        cell=cell_meta(env, opts.model),
     )
     r = rollouts["agent"]
     meta.update(
@@ -361,6 +395,7 @@ def run_rendered(
         meta["valid_initial"],
         meta["valid_final"],
         opts.video,
+        image_size=tuple(env.scene.image_size),
     )
     write_text(rdir / "report.md", md + "\n".join(extra) + "\n")
     return rep, rdir

@@ -11,6 +11,13 @@ backend ran these convolutions about 60x slower inside a loop (0.68 s a step as 
 loop around it: a progress bar, validation, a JSONL log, atomic checkpoints (an
 interrupted run resumes where it stopped), the loss curve PNG and the final weights file
 (``keypoints.save_weights``).
+
+The networks are fully convolutional: the coarse stage reads the dataset's ``coarse``
+frames at whatever size they are stored (the frame downsampled 4x: 120x160 for 640x480),
+its target map has the size its output has. The weights' meta (and ``config.json``)
+record the frame shape (H, W) the data was rendered at (``frame_shape``, which
+``KeypointEstimator`` then requires) and the dataset's cell (``cell``: None for the
+shipped scene), and ``run(..., cell=FILE)`` refuses a dataset of another cell.
 """
 
 from __future__ import annotations
@@ -102,12 +109,18 @@ def init_state(cfg: KeypointTrainConfig) -> TrainState:
     return TrainState(params, _optimizer(cfg).init(params), kt, jnp.array(0, jnp.int32))
 
 
+def _coarse_map_shape(coarse_hw) -> tuple[int, int]:
+    """The coarse net's output (H, W) for an input of ``coarse_hw``: two stride-2 'SAME'
+    convolutions, ceil(ceil(h / 2) / 2) = ceil(h / 4) (30x40 for 120x160)."""
+    return tuple((int(v) + 3) // 4 for v in coarse_hw)
+
+
 def _targets(cfg, batch, offset):
     """Coarse and fine target maps and weights for a batch (offset: the 96 cut's (x, y))."""
     uv = batch["uv"]  # (B, 9, 2) full-resolution pixels
     seen = batch["in_image"].astype(jnp.float32)  # (B, 9)
     s = net.COARSE_STRIDE
-    hc, wc = net.COARSE_IN[0] // 4, net.COARSE_IN[1] // 4
+    hc, wc = _coarse_map_shape(batch["coarse"].shape[1:3])
     c_cells = full_to_window(uv[:, 8], None, s)
     t_c = net.gaussian_targets(c_cells, (hc, wc), cfg.sigma_cells)
     w_c = seen[:, 8]
@@ -255,18 +268,76 @@ def plot_losses(log: list[dict], path) -> None:
     save_figure(fig, path)
 
 
+def dataset_frame(data_dir) -> tuple[tuple[int, int], dict | None]:
+    """The frame shape (H, W) and the cell record (None: the shipped scene) of the dataset
+    at ``data_dir``, from its ``meta.json``."""
+    from squeeze_jax.perception import dataset
+
+    path = Path(data_dir) / "meta.json"
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise dataset.DatasetError(
+            f"{data_dir}: no readable keypoint dataset there ({e}); make it with "
+            f"`python make_dataset.py --out {data_dir}`"
+        ) from e
+    cell = meta.get("cell")
+    if cell is None:
+        return (480, 640), None
+    W, H = (int(v) for v in cell["image_size"])
+    return (H, W), cell
+
+
+def check_dataset_cell(data_dir, cell) -> dict | None:
+    """The dataset's cell record; with ``cell`` (a cell file or a shipped cell's name) it
+    must be the dataset's (same name and view: camera pose, intrinsics, resolution,
+    keypoints), else ``ValueError`` naming both."""
+    from squeeze_jax.perception import dataset
+
+    (H, W), have = dataset_frame(data_dir)
+    if cell is None:
+        return have
+    want = dataset.cell_record(dataset.cell_path(cell))
+    what = f"{want['name']} ({want['file']}, {want['image_size'][0]}x{want['image_size'][1]})"
+    if have is None:
+        raise ValueError(
+            f"cell: the dataset {data_dir} was rendered in the shipped scene ({W}x{H}), not "
+            f"in the cell {what}; make it with `python make_dataset.py --cell {cell} --out "
+            f"{data_dir}`"
+        )
+    if (have.get("name"), have.get("view_sha256")) != (want["name"], want["view_sha256"]):
+        raise ValueError(
+            f"cell: the dataset {data_dir} was rendered in the cell {have.get('name')} "
+            f"({have.get('file')}, {W}x{H}), not in {what}"
+        )
+    return have
+
+
 def run(
-    cfg: KeypointTrainConfig, data_dir, out, *, progress: bool = True, command: str = ""
+    cfg: KeypointTrainConfig,
+    data_dir,
+    out,
+    *,
+    progress: bool = True,
+    command: str = "",
+    cell=None,
 ) -> dict:
     """Train on ``data_dir`` (``make_dataset.py``'s output) into ``out``; resumes from
-    ``out/checkpoint.msgpack`` if present. Returns the final validation metrics."""
+    ``out/checkpoint.msgpack`` if present. Returns the final validation metrics.
+
+    ``cell``: a cell file (or shipped cell's name) the dataset must have been rendered in
+    (``check_dataset_cell``); None trains on whatever the dataset records. The weights' meta
+    records the frame shape (H, W) and the dataset's cell."""
     from squeeze_jax.perception import dataset
 
     cfg.validate()
+    train = dataset.load_split(data_dir, "train")  # a missing dataset: its DatasetError
+    val = dataset.load_split(data_dir, "val")
+    cell_rec = check_dataset_cell(data_dir, cell)
+    frame_shape, _ = dataset_frame(data_dir)
+    train, val = _device_data(train), _device_data(val)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    train = _device_data(dataset.load_split(data_dir, "train"))
-    val = _device_data(dataset.load_split(data_dir, "val"))
     ckpt, log_path = out / "checkpoint.msgpack", out / "log.jsonl"
     cfg_d = dataclasses.asdict(cfg)
     state = init_state(cfg)
@@ -319,6 +390,8 @@ def run(
         "command": command,
         "train_seconds": log[-1]["elapsed_s"],
         "val": {k: v for k, v in final.items() if k not in ("kind",)},
+        "frame_shape": list(frame_shape),
+        "cell": cell_rec,
     }
     w = KeypointWeights(
         state.params["coarse"], state.params["fine"], cfg.coarse_width, cfg.fine_width, meta

@@ -6,9 +6,13 @@ gripper's box and its centroid (``scene.keypoints_E``) off belief maps in a full
 window around it, and our PnP (``geometry.pnp``) turns the confident keypoints into the
 end-effector pose. The estimate sees only the image: no true pose, no robot pose.
 
-* ``predict(weights, rgb)``: the batched, jittable forward pass, (B, 480, 640, 3) uint8 ->
+* ``predict(weights, rgb)``: the batched, jittable forward pass, (B, H, W, 3) uint8 ->
   keypoints (B, 9, 2) full-resolution pixels, their confidences (B, 9) and the centroid's
-  coarse confidence (B,). Its inputs are cut by ``perception.preprocess`` (``block_mean``,
+  coarse confidence (B,). (H, W) is the network's frame shape, ``weights.frame_shape``:
+  the one its training data was rendered at (the weights' meta ``frame_shape``; 480x640
+  for the shipped network and for weights that do not record one). The networks are
+  fully convolutional; a network trained on one resolution refuses frames and scenes of
+  another. Its inputs are cut by ``perception.preprocess`` (``block_mean``,
   ``fine_crops``), the module whose host functions cut the dataset's training crops.
 * ``KeypointEstimator(weights)``: the image-level estimator,
   ``est(frame, scene) -> (T_C_E_hat, valid)`` (``frame`` as ``Renderer.render`` returns
@@ -52,7 +56,7 @@ __all__ = [
 _ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_WEIGHTS = _ROOT / "models" / "keypoint_cnn" / "keypoint_net.msgpack"
 MAKE_COMMAND = "python make_dataset.py && python train_keypoints.py"
-FRAME_SHAPE = (480, 640, 3)
+FRAME_SHAPE = (480, 640, 3)  # the default frame (H, W, 3): the shipped Gen3 Lite camera's
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +75,22 @@ class KeypointWeights:
 
     def n_params(self) -> int:
         return int(sum(np.size(p) for p in jax.tree.leaves((self.coarse, self.fine))))
+
+    @property
+    def frame_shape(self) -> tuple[int, int]:
+        """(H, W) of the frames the network reads: ``meta["frame_shape"]``, else 480x640."""
+        return _frame_shape(self.meta)
+
+
+def _frame_shape(meta) -> tuple[int, int]:
+    fs = meta.get("frame_shape") if isinstance(meta, dict) else None
+    if fs is None:
+        return tuple(FRAME_SHAPE[:2])
+    ok = isinstance(fs, list | tuple) and len(fs) == 2
+    ok = ok and all(isinstance(v, numbers.Integral) and 16 <= v <= 8192 for v in fs)
+    if not ok:
+        raise ValueError(f"meta: frame_shape: (H, W) in pixels, got {fs!r}")
+    return (int(fs[0]), int(fs[1]))
 
 
 # --------------------------------------------------------------------------- files
@@ -117,6 +137,7 @@ def load_weights(path=None) -> KeypointWeights:
             meta=json.loads(blob["meta"]),
         )
         _check_params(w)
+        _frame_shape(w.meta)
     except Exception as e:  # noqa: BLE001 - any failure to read means a corrupt file
         raise ValueError(_missing(path, f"unreadable or corrupt ({type(e).__name__}: {e})")) from e
     return w
@@ -157,6 +178,7 @@ def shift_offsets(shifts: int):
 
 
 def _predict_one(w: KeypointWeights, rgb, shifts: int = 1):
+    # (H, W) = rgb.shape[:2], checked against the weights' frame shape by ``predict``.
     coarse, fine = w.nets
     small = preprocess.block_mean(rgb, 4)
     logits_c = coarse.apply(w.coarse, small[None])[0]
@@ -169,7 +191,7 @@ def _predict_one(w: KeypointWeights, rgb, shifts: int = 1):
         jnp.asarray(shift_offsets(shifts)),
         net.FINE_WINDOW,
         net.FINE_WINDOW // net.FINE_IN,
-        FRAME_SHAPE[:2],
+        tuple(rgb.shape[:2]),
     )
     logits_f = fine.apply(w.fine, crops)
     kp_cells, conf = net.decode(logits_f)  # (n, 9, 2), (n, 9)
@@ -182,7 +204,8 @@ def _predict_one(w: KeypointWeights, rgb, shifts: int = 1):
 def predict(w: KeypointWeights, rgb, shifts: int = 1):
     """The forward pass on a batch of frames (jittable; vmapped over the batch).
 
-    ``rgb``: (B, 480, 640, 3) uint8. Returns ``(uv (B, 9, 2), confidence (B, 9),
+    ``rgb``: (B, H, W, 3) uint8, (H, W) = ``w.frame_shape`` (480x640 by default; another
+    size raises ``ValueError`` naming both). Returns ``(uv (B, 9, 2), confidence (B, 9),
     coarse_confidence (B,), center (B, 2))``: keypoints in full-resolution pixels (OpenCV
     convention), the belief mass at each keypoint's peak, and the centroid belief mass and
     position of the coarse stage.
@@ -193,22 +216,30 @@ def predict(w: KeypointWeights, rgb, shifts: int = 1):
     as the image moves by a pixel; averaging over the phases of the 2x block mean and the
     4-px map cells (s = 4) smooths that (``examples/keypoint_error_roughness.py``).
     """
+    hw = w.frame_shape
+    if rgb.ndim != 4 or tuple(rgb.shape[1:3]) != hw:
+        raise ValueError(
+            f"rgb: the network reads (B, {hw[0]}, {hw[1]}, 3) frames ({hw[1]}x{hw[0]}), got "
+            f"shape {tuple(rgb.shape)}"
+        )
     return jax.vmap(lambda im: _predict_one(w, im, shifts))(rgb)
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4))
-def _forward(coarse, fine, coarse_width, fine_width, shifts, rgb):
+@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5))
+def _forward(coarse, fine, coarse_width, fine_width, shifts, frame_shape, rgb):
     """``predict``, compiled once per architecture and shared by every estimator."""
-    return predict(KeypointWeights(coarse, fine, coarse_width, fine_width), rgb, shifts)
+    meta = {"frame_shape": list(frame_shape)}
+    return predict(KeypointWeights(coarse, fine, coarse_width, fine_width, meta), rgb, shifts)
 
 
-def _check_frame_rgb(frame) -> np.ndarray:
+def _check_frame_rgb(frame, hw=FRAME_SHAPE[:2]) -> np.ndarray:
     rgb = getattr(frame, "rgb", frame)
     rgb = np.asarray(rgb)
+    want = f"uint8 ({hw[0]}, {hw[1]}, 3)"
     if rgb.dtype != np.uint8:
-        raise ValueError(f"frame.rgb: uint8 (480, 640, 3), got dtype {rgb.dtype}")
-    if rgb.shape != FRAME_SHAPE:
-        raise ValueError(f"frame.rgb: uint8 (480, 640, 3), got shape {rgb.shape}")
+        raise ValueError(f"frame.rgb: {want}, got dtype {rgb.dtype}")
+    if rgb.shape != (*hw, 3):
+        raise ValueError(f"frame.rgb: {want}, got shape {rgb.shape}")
     return rgb
 
 
@@ -269,19 +300,27 @@ class KeypointEstimator:
         if not isinstance(self.weights, KeypointWeights):
             self.weights = load_weights(self.weights)
 
+    @property
+    def frame_shape(self) -> tuple[int, int]:
+        """(H, W) of the frames the network reads (``KeypointWeights.frame_shape``)."""
+        return self.weights.frame_shape
+
     def forward(self, rgb):
-        """The jitted batched forward pass on (B, 480, 640, 3) uint8 frames (numpy out)."""
+        """The jitted batched forward pass on (B, H, W, 3) uint8 frames (numpy out),
+        (H, W) = ``frame_shape`` (480x640 for the shipped network)."""
         rgb = np.asarray(rgb)
-        if rgb.ndim != 4 or rgb.shape[1:] != FRAME_SHAPE or rgb.dtype != np.uint8:
-            raise ValueError(f"rgb: uint8 (B, 480, 640, 3), got {rgb.dtype} {rgb.shape}")
+        hw = self.frame_shape
+        if rgb.ndim != 4 or rgb.shape[1:] != (*hw, 3) or rgb.dtype != np.uint8:
+            raise ValueError(f"rgb: uint8 (B, {hw[0]}, {hw[1]}, 3), got {rgb.dtype} {rgb.shape}")
         w = self.weights
         out = _forward(
-            w.coarse, w.fine, w.coarse_width, w.fine_width, self.shifts, jnp.asarray(rgb)
+            w.coarse, w.fine, w.coarse_width, w.fine_width, self.shifts, hw, jnp.asarray(rgb)
         )
         return tuple(np.asarray(x) for x in out)
 
     def detect_batch(self, rgb, scene) -> list[KeypointDetection]:
-        """``detect`` for a batch of frames (B, 480, 640, 3) uint8, one forward pass."""
+        """``detect`` for a batch of frames (B, H, W, 3) uint8, one forward pass."""
+        _check_scene(scene, self.frame_shape)
         uv, conf, c_conf, _ = self.forward(rgb)
         used = conf >= self.min_confidence
         K = jnp.asarray(scene.K, jnp.float32)
@@ -316,9 +355,10 @@ class KeypointEstimator:
         return out
 
     def detect(self, frame, scene) -> KeypointDetection:
-        """Keypoints and pose from one frame (``Frame`` or uint8 (480, 640, 3) RGB)."""
-        _check_scene(scene)
-        rgb = _check_frame_rgb(frame)
+        """Keypoints and pose from one frame (``Frame`` or uint8 (H, W, 3) RGB at the
+        network's ``frame_shape``); the scene's ``image_size`` must be the network's."""
+        _check_scene(scene, self.frame_shape)
+        rgb = _check_frame_rgb(frame, self.frame_shape)
         return self.detect_batch(rgb[None], scene)[0]
 
     def __call__(self, frame, scene):
@@ -326,10 +366,15 @@ class KeypointEstimator:
         return d.T_C_E, d.valid
 
 
-def _check_scene(scene) -> None:
+def _check_scene(scene, hw=FRAME_SHAPE[:2]) -> None:
     from squeeze_jax.robot.scene import Scene
 
     if not isinstance(scene, Scene):
         raise ValueError(f"scene: a squeeze_jax Scene (sj.load_scene()), got {type(scene)}")
-    if tuple(scene.image_size) != (FRAME_SHAPE[1], FRAME_SHAPE[0]):
-        raise ValueError(f"scene: the network reads 640x480 frames, scene has {scene.image_size}")
+    if tuple(scene.image_size) != (hw[1], hw[0]):
+        W, H = (int(v) for v in scene.image_size)
+        raise ValueError(
+            f"scene: the network reads {hw[1]}x{hw[0]} frames, the scene's camera is "
+            f"{W}x{H} (image_size {(W, H)}); use a network trained on this camera's "
+            "frames (make_dataset.py --cell FILE, then train_keypoints.py --cell FILE)"
+        )

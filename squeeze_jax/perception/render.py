@@ -386,11 +386,13 @@ class RendersAtQ:
         return self._renderer
 
     def details(self, key, q):
-        """Per configuration in ``q`` (..., 6): (frames, detections, T_C_E_hat, valid)."""
+        """Per configuration in ``q`` (..., n_joints): (frames, detections, T_C_E_hat,
+        valid)."""
         q = np.asarray(q, np.float64)
-        if q.ndim < 1 or q.shape[-1] != 6:
-            raise ValueError(f"q: shape (..., 6), got {q.shape}")
-        flat = q.reshape(-1, 6)
+        n = self.scene.n_joints
+        if q.ndim < 1 or q.shape[-1] != n:
+            raise ValueError(f"q: shape (..., {n}) for this scene's {n} joints, got {q.shape}")
+        flat = q.reshape(-1, n)
         keys = jax.random.split(key, max(len(flat), 1))[: len(flat)]
         out = [self._estimate(k, qq) for k, qq in zip(keys, flat)]
         frames = [o[0] for o in out]

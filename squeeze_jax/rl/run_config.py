@@ -55,13 +55,17 @@ class RunConfig:
 
 def save_cell(cell_path, out: Path) -> Path:
     """Copy a cell file into the run folder as ``cell.yaml``, its ``mjcf`` made relative
-    to the folder, so that ``load_policy`` (and eval.py) read the cell the run used."""
+    to the folder (and its ``name`` written where the file had none: the original's
+    stem), so that ``load_policy`` (and eval.py) read the cell the run used."""
     import yaml
 
     from squeeze_jax.robot.cell import load_cell
 
     cell = load_cell(cell_path, check=False)
     spec = dict(cell.spec)
+    if spec.get("name") is None:  # the copy keeps the cell's name, not "cell" (its stem)
+        spec.pop("name", None)
+        spec = {"name": cell.name, **spec}
     mjcf = (Path(cell.path).parent / spec["mjcf"]).resolve()
     spec["mjcf"] = os.path.relpath(mjcf, Path(out).resolve())
     dest = Path(out) / "cell.yaml"

@@ -26,6 +26,7 @@ __all__ = [
     "sample_pose6",
     "InitialPoses",
     "sample_initial",
+    "collect_valid",
 ]
 
 
@@ -135,3 +136,27 @@ def sample_initial(
         scene, k, ranges, max_tries, ik_iters, clearance_m, margin_px
     )
     return jax.vmap(one)(keys)
+
+
+def collect_valid(
+    sample_block, key_seed: int, n: int, n_joints: int, *, max_blocks=10000, who="sample"
+):
+    """The first ``n`` valid samples of blocks drawn by ``sample_block(key) -> InitialPoses``
+    (a jitted ``sample_initial``), block ``b`` from ``fold_in(PRNGKey(key_seed), b)``, so the
+    first poses do not depend on ``n``; samples with ``ok`` False are dropped.
+
+    Returns q (n, n_joints) and pose6 (n, 6), float64. Raises ``RuntimeError`` (naming
+    ``who``) when ``max_blocks`` blocks hold fewer than ``n`` valid samples.
+    """
+    key = jax.random.PRNGKey(int(key_seed))
+    qs, ps, have, b = [np.zeros((0, n_joints))], [np.zeros((0, 6))], 0, 0
+    while have < n:
+        if b >= max_blocks:
+            raise RuntimeError(f"{who}: fewer than {n} valid poses in {b} blocks")
+        s = sample_block(jax.random.fold_in(key, b))
+        ok = np.asarray(s.ok)
+        qs.append(np.asarray(s.q, np.float64)[ok])
+        ps.append(np.asarray(s.pose6, np.float64)[ok])
+        have += int(ok.sum())
+        b += 1
+    return np.concatenate(qs)[:n], np.concatenate(ps)[:n]

@@ -25,6 +25,8 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from squeeze_jax.robot.mesh_capsules import geom_capsule
+
 __all__ = ["Scene", "load_scene", "default_scene_path", "JOINT_NAMES", "Q_HOME"]
 
 JOINT_NAMES = tuple(f"joint_{i}" for i in range(1, 7))
@@ -81,7 +83,7 @@ class Scene:
     capsule_names: tuple[str, ...] = struct.field(pytree_node=False, default=())
     joint_names: tuple[str, ...] = struct.field(pytree_node=False, default=JOINT_NAMES)
     marker_side: float = struct.field(pytree_node=False, default=0.2)  # ArUco side (m)
-    # Collision geoms replaced by a capsule that contains them (cylinders, boxes).
+    # Collision geoms replaced by a capsule that contains them (cylinders, boxes, meshes).
     fitted_geoms: tuple[str, ...] = struct.field(pytree_node=False, default=())
     names: tuple[str, str, str] = struct.field(  # (tool site, camera, target site)
         pytree_node=False, default=("tool_frame", "realsense", "marker")
@@ -241,6 +243,7 @@ _GEOM_NAMES = {
     mujoco.mjtGeom.mjGEOM_SPHERE: "sphere",
     mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder",
     mujoco.mjtGeom.mjGEOM_BOX: "box",
+    mujoco.mjtGeom.mjGEOM_MESH: "mesh",
 }
 _JOINT_TYPES = {
     mujoco.mjtJoint.mjJNT_FREE: "free",
@@ -337,7 +340,8 @@ def load_scene(
     ``qpos``). Free, ball and slide joints, and bodies with several joints, are refused
     with a message naming the joint. Collision geoms on the arm may be capsules, spheres
     (exact), cylinders and boxes (replaced by the smallest capsule along their axis that
-    contains them, see ``_capsule_of_geom``); other geom types are refused.
+    contains them, see ``_capsule_of_geom``) and meshes (a capsule holding every vertex,
+    ``mesh_capsules``), listed in ``Scene.fitted_geoms``; other geom types are refused.
 
     Args:
       path: MJCF (or URDF) file.
@@ -482,19 +486,22 @@ def load_scene(
         if gtype not in _GEOM_NAMES:
             raise ValueError(
                 f"path: collision geom {m.geom(g).name or g!r} on the arm is a "
-                f"{mujoco.mjtGeom(gtype).name[7:].lower()}; capsules, spheres, cylinders "
-                "and boxes are supported (set its contype and conaffinity to 0 to skip it)"
+                f"{mujoco.mjtGeom(gtype).name[7:].lower()}; capsules, spheres, cylinders, "
+                "boxes and meshes are supported (set its contype and conaffinity to 0 to skip it)"
             )
         k, T_frame_body = frame_and_offset(b)
         T_frame_geom = T_frame_body @ _T(m.geom_pos[g], m.geom_quat[g])
-        a_g, b_g, r, exact = _capsule_of_geom(gtype, m.geom_size[g])
+        if gtype == mujoco.mjtGeom.mjGEOM_MESH:  # its vertices are in the geom's frame
+            a_g, b_g, r, fit = geom_capsule(m, g)  # fit: the geom's or the mesh's name
+        else:
+            a_g, b_g, r, exact = _capsule_of_geom(gtype, m.geom_size[g])
+            fit = "" if exact else m.geom(g).name or str(g)
         a = T_frame_geom @ np.append(a_g, 1.0)
         bb = T_frame_geom @ np.append(b_g, 1.0)
         caps.append((k, a[:3], bb[:3], r))
         cap_geom.append(g)
         cap_names.append(m.geom(g).name)
-        if not exact:
-            fitted.append(m.geom(g).name or str(g))
+        fitted += [fit] if fit else []
 
     def compatible(g1, g2):
         return bool(

@@ -1,7 +1,11 @@
 """The keypoint dataset: rendered, domain-randomised views of the gripper with labels.
 
 Each example is one rendered frame of the eye-to-hand camera at a sampled joint
-configuration, stored as the two network inputs (not the 640x480 frame) and its labels:
+configuration, stored as the two network inputs (not the 640x480 frame) and its labels.
+The shapes below are the shipped Gen3 Lite scene's; ``DatasetConfig(cell=FILE)`` renders a
+cell instead (``make_dataset.py --cell FILE``): its scene, data box, camera (intrinsics,
+resolution: ``coarse`` is (H / 4, W / 4, 3)) and joints (``q`` (n_joints,)), recorded in
+``meta.json``'s ``params.cell`` and ``cell``.
 
 * ``coarse`` (120, 160, 3) uint8: the noisy frame area-downsampled by 4 (``downsample``);
   a coarse stage finds the gripper on it.
@@ -58,6 +62,8 @@ from squeeze_jax.perception.dataset.config import (
     SPLITS,
     DatasetConfig,
     DatasetError,
+    cell_path,
+    cell_record,
     frame_seeds,
     split_key_seed,
 )
@@ -83,6 +89,8 @@ __all__ = [
     "DatasetError",
     "Randomizer",
     "build_dr_model",
+    "cell_path",
+    "cell_record",
     "coarse_to_full",
     "crop_to_full",
     "crop_window",

@@ -10,6 +10,7 @@ than 2**24 frames a split).
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +24,9 @@ __all__ = [
     "SPLITS",
     "DatasetConfig",
     "DatasetError",
+    "cell_path",
+    "cell_record",
+    "dataset_cell",
     "frame_seeds",
     "split_key_seed",
 ]
@@ -39,7 +43,8 @@ _SPLIT_STRIDE = 1000003  # split key seed = seed + _SPLIT_STRIDE * split index
 _FRAME_BITS = 24  # frame seed = split key seed * 2**24 + frame index
 NOMINAL_SIGMA = 0.007  # paper IV-A colour noise (render.COLOR_SIGMA)
 
-# name: (per-frame shape, dtype, meaning); shapes for the default config.
+# name: (per-frame shape, dtype, meaning); shapes for the default config (a cell's dataset
+# has coarse (H / f, W / f, 3) at its resolution and q (n_joints,): ``array_shapes``).
 ARRAYS = {
     "coarse": ((120, 160, 3), "uint8", "noisy frame, area-downsampled by coarse_factor"),
     "crop": ((112, 112, 3), "uint8", "crop_size window at crop_xy0, area-resized to crop_out"),
@@ -79,7 +84,11 @@ class DatasetConfig:
       occlusion_tol_m: depth margin of the occlusion test (m).
       pose_block: poses are drawn in blocks of this many candidates (a split's first poses
         do not depend on its size).
-      ranges: pose6 sampling box (``DATA_RANGES``).
+      ranges: pose6 sampling box (default ``DATA_RANGES``, or the cell's data box
+        ``cell.data_ranges`` when ``cell`` is given).
+      cell: None (the shipped Gen3 Lite scene at 640x480) or a cell file's path (a
+        shipped cell's name is stored as its file's path): poses, labels and frames are
+        then the cell's (its scene, data box, intrinsics, resolution, joints, MJCF).
     """
 
     train: int = 8000
@@ -96,9 +105,15 @@ class DatasetConfig:
     color_sigma_max: float = 0.02
     occlusion_tol_m: float = 0.02
     pose_block: int = 256
-    ranges: PoseRanges = DATA_RANGES
+    ranges: PoseRanges | None = None
+    cell: str | None = None
 
     def __post_init__(self):
+        if self.cell is not None:
+            object.__setattr__(self, "cell", cell_path(self.cell))
+        if self.ranges is None:
+            rng = DATA_RANGES if self.cell is None else dataset_cell(self.cell).data_ranges
+            object.__setattr__(self, "ranges", rng)
         for name in ("train", "val", "test"):
             check_int_in(name, getattr(self, name), 0)
         if self.train + self.val + self.test < 1:
@@ -107,8 +122,12 @@ class DatasetConfig:
         check_int_in("shard_size", self.shard_size, 1)
         check_int_in("n_distractors", self.n_distractors, 0, 64)
         check_int_in("coarse_factor", self.coarse_factor, 1)
-        if 640 % self.coarse_factor or 480 % self.coarse_factor:
-            raise ValueError(f"coarse_factor: must divide 640 and 480, got {self.coarse_factor}")
+        W, H = self.image_size
+        if W % self.coarse_factor or H % self.coarse_factor:
+            raise ValueError(
+                f"coarse_factor: must divide the frame's width {W} and height {H}"
+                f"{'' if self.cell is None else f' (cell {self.cell})'}, got {self.coarse_factor}"
+            )
         check_int_in("crop_size", self.crop_size, 2)
         check_int_in("crop_out", self.crop_out, 1, self.crop_size)
         check_int_in("pose_block", self.pose_block, 1)
@@ -132,6 +151,27 @@ class DatasetConfig:
             if getattr(self, name) >= 2**_FRAME_BITS:
                 raise ValueError(f"{name}: at most {2**_FRAME_BITS - 1} frames per split")
 
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """The full-resolution frame's (W, H): 640x480, or the cell's camera's."""
+        if self.cell is None:
+            return (640, 480)
+        return tuple(int(v) for v in dataset_cell(self.cell).scene.image_size)
+
+    @property
+    def n_joints(self) -> int:
+        return 6 if self.cell is None else int(dataset_cell(self.cell).scene.n_joints)
+
+    def array_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Per-frame shape of every stored array (``ARRAYS``'s for the default config)."""
+        W, H = self.image_size
+        f = self.coarse_factor
+        shapes = {k: tuple(v[0]) for k, v in ARRAYS.items()}
+        shapes["coarse"] = (H // f, W // f, 3)
+        shapes["crop"] = (self.crop_out, self.crop_out, 3)
+        shapes["q"] = (self.n_joints,)
+        return shapes
+
     def sizes(self) -> dict[str, int]:
         return {"train": self.train, "val": self.val, "test": self.test}
 
@@ -141,6 +181,8 @@ class DatasetConfig:
             "low": [float(v) for v in self.ranges.low],
             "high": [float(v) for v in self.ranges.high],
         }
+        if self.cell is None:  # the shipped scene: the parameters as before cells existed
+            del d["cell"]
         return d
 
     @classmethod
@@ -148,6 +190,29 @@ class DatasetConfig:
         d = dict(d)
         r = d.pop("ranges")
         return cls(ranges=PoseRanges(tuple(r["low"]), tuple(r["high"])), **d)
+
+
+def cell_path(cell) -> str:
+    """The path string a config stores for ``cell`` (a file's path, or a shipped cell's
+    name, which becomes its file's path)."""
+    from squeeze_jax.robot.cell import shipped_cells
+
+    if not isinstance(cell, str | Path) or not str(cell):
+        raise ValueError(f"cell: a cell file's path or a shipped cell's name, got {cell!r}")
+    p = Path(cell)
+    if not p.exists() and p.suffix == "" and str(cell) in shipped_cells():
+        p = shipped_cells()[str(cell)]
+    return str(p)
+
+
+def dataset_cell(cell, dtype=None):
+    """The compiled cell at path ``cell`` (``load_cell`` without its IK check: the CLIs
+    check it once; worker processes only rebuild it); float32 unless ``dtype``."""
+    import jax.numpy as jnp
+
+    from squeeze_jax.robot.cell import load_cell
+
+    return load_cell(cell, check=False, dtype=jnp.float32 if dtype is None else dtype)
 
 
 def split_key_seed(seed: int, split_index: int) -> int:
@@ -160,3 +225,22 @@ def frame_seeds(seed: int, split_index: int, n: int, start: int = 0) -> np.ndarr
     (disjoint between splits for fewer than 2**24 frames per split)."""
     i = np.arange(start, start + n, dtype=np.int64)
     return np.int64(split_key_seed(seed, split_index)) * np.int64(2**_FRAME_BITS) + i
+
+
+def cell_record(cell) -> dict:
+    """What ``meta.json`` (and the keypoint network's meta) records of the cell at path
+    ``cell``: its name, file, resolution ``image_size`` (W, H), joints, intrinsics and
+    ``view_sha256`` (``robot.view``: the hash of what its camera sees), by which two
+    records are the same cell."""
+    from squeeze_jax.robot.view import view_sha256
+
+    c = dataset_cell(cell)
+    s = c.scene
+    return {
+        "name": c.name,
+        "file": str(cell),
+        "image_size": [int(v) for v in s.image_size],
+        "n_joints": int(s.n_joints),
+        "K": [[float(v) for v in row] for row in np.asarray(s.K, np.float64)],
+        "view_sha256": view_sha256(s),
+    }

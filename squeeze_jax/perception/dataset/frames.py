@@ -6,11 +6,18 @@ renders a shard's examples.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from squeeze_jax.perception.dataset.config import ARRAYS, NOMINAL_SIGMA, DatasetConfig
 from squeeze_jax.perception.dataset.labels import scene32
-from squeeze_jax.perception.dataset.randomize import Randomizer, build_dr_model
+from squeeze_jax.perception.dataset.randomize import (
+    Randomizer,
+    build_dr_model,
+    camera_T_W,
+    dr_frame,
+)
 from squeeze_jax.perception.preprocess import crop_window, downsample
 
 __all__ = ["ExampleRenderer", "is_nominal", "make_example"]
@@ -48,7 +55,7 @@ def make_example(
     nominal: bool | None = None,
     keep_frame: bool = False,
 ) -> dict:
-    """Render one example at joints ``q`` (6,) with labels ``uv`` (9, 2), ``z`` (9,),
+    """Render one example at joints ``q`` (n_joints,) with labels ``uv`` (9, 2), ``z`` (9,),
     ``in_image`` (9,) (``keypoint_labels``).
 
     The frame's ``seed`` draws (in order, from ``default_rng([seed, 1])``) whether it is
@@ -57,7 +64,8 @@ def make_example(
     example equals the nominal renderer's noisy frame with the same seed.
 
     Args:
-      renderer: ``Renderer(scene, marker=False, mj_model=build_dr_model())``.
+      renderer: ``Renderer(scene, marker=False, mj_model=build_dr_model())`` (or a cell's,
+        ``ExampleRenderer``).
       randomizer: ``Randomizer(renderer.model, scene.K)``.
       nominal: force (True / False) or draw (None) the nominal look.
       keep_frame: also return the full noisy ``rgb`` and the noise-free ``depth``.
@@ -102,18 +110,46 @@ def make_example(
     return ex
 
 
+def cell_dr_model(cell: str, n_distractors: int = 6):
+    """The DR model of the cell at path ``cell``: its MJCF with the cell's in-memory edits
+    (camera pose, intrinsics, resolution, target), checked to compile to exactly the cell's
+    ``scene.mj_model``, plus the DR geoms parked behind its camera."""
+    from squeeze_jax.perception.dataset.config import dataset_cell
+    from squeeze_jax.robot.cell_file import parse_cell
+
+    c = dataset_cell(cell)
+    mjcf = parse_cell(c.spec, Path(c.path).parent, str(c.path)).mjcf
+    return build_dr_model(mjcf, n_distractors, like=c.scene.mj_model, camera=c.scene.names[1])
+
+
 class ExampleRenderer:
-    """One process's renderer and randomizer (built once)."""
+    """One process's renderer and randomizer (built once): the shipped scene's, or with
+    ``config.cell`` the cell's (its MJCF, camera and resolution; the light and the wall
+    drawn around its data box as seen from its camera, ``dr_frame``)."""
 
     def __init__(self, config: DatasetConfig):
         from squeeze_jax.perception.render import Renderer
 
         self.config = config
-        scene = scene32()
-        self.renderer = Renderer(
-            scene, marker=False, mj_model=build_dr_model(n_distractors=config.n_distractors)
-        )
-        self.randomizer = Randomizer(self.renderer.model, np.asarray(scene.K), scene.image_size)
+        scene = scene32(config.cell)
+        if config.cell is None:
+            model = build_dr_model(n_distractors=config.n_distractors)
+        else:
+            model = cell_dr_model(config.cell, config.n_distractors)
+        self.renderer = Renderer(scene, marker=False, mj_model=model)
+        if config.cell is None:
+            self.randomizer = Randomizer(self.renderer.model, np.asarray(scene.K), scene.image_size)
+        else:
+            m = self.renderer.model
+            cam = scene.names[1]
+            T_W_C = camera_T_W(m, cam)
+            lo = np.asarray(config.ranges.low[:3], np.float64)
+            hi = np.asarray(config.ranges.high[:3], np.float64)
+            c_R = np.append((lo + hi) / 2, 1.0)
+            c_W = (T_W_C @ np.asarray(scene.T_C_R, np.float64) @ c_R)[:3]
+            self.randomizer = Randomizer(
+                m, np.asarray(scene.K), scene.image_size, camera=cam, frame=dr_frame(T_W_C, c_W)
+            )
 
     def examples(self, task: dict, progress=None) -> dict[str, np.ndarray]:
         rows = []

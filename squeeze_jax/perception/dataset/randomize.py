@@ -13,13 +13,15 @@ import numpy as np
 from squeeze_jax.core.checks import check_int_in
 from squeeze_jax.robot.scene import default_scene_path
 
-__all__ = ["Randomizer", "build_dr_model"]
+__all__ = ["Randomizer", "build_dr_model", "camera_T_W", "dr_frame"]
 
 _D = np.pi / 180.0
 _HIDDEN_POS = (0.0, -50.0, 0.0)  # behind the camera (at y = -1, looking along +y)
 
 
-def build_dr_model(path=None, n_distractors: int = 6) -> mujoco.MjModel:
+def build_dr_model(
+    path=None, n_distractors: int = 6, *, like=None, camera: str | None = None
+) -> mujoco.MjModel:
     """The scene's MjModel with a background wall and ``n_distractors`` distractor shapes.
 
     The extra geoms are world geoms named ``dr_wall`` and ``dr_distractor_<k>`` (box,
@@ -31,16 +33,31 @@ def build_dr_model(path=None, n_distractors: int = 6) -> mujoco.MjModel:
     Args:
       path: the MJCF (default ``squeeze_jax.robot.scene.default_scene_path()``).
       n_distractors: number of distractor geoms.
+      like: a model compiled from ``path`` with edits made in memory (a cell's
+        ``scene.mj_model``: ``load_cell`` moves the camera, sets its intrinsics and
+        resolution, resizes the target plate). Its values are written into the spec
+        (``_replay_edits``), which must then compile to exactly ``like`` (every array
+        equal, else ``RuntimeError``) before the DR geoms are added, so the DR model's
+        nominal look is ``like``'s.
+      camera: park the DR geoms 50 m behind this camera (of ``like``, or of the MJCF);
+        None: at (0, -50, 0), behind the shipped scene's camera.
     """
     n_distractors = check_int_in("n_distractors", n_distractors, 0, 64)
     path = Path(path) if path is not None else default_scene_path()
     if not path.exists():
         raise ValueError(f"path: no MJCF at {path}")
-    base = mujoco.MjModel.from_xml_path(str(path))
     spec = mujoco.MjSpec.from_file(str(path))
+    if like is None:
+        base = mujoco.MjModel.from_xml_path(str(path))
+    else:
+        if not isinstance(like, mujoco.MjModel):
+            raise ValueError(f"like: a mujoco.MjModel, got {type(like)}")
+        base = like
+        _replay_edits(spec, like, path)
+    hidden = list(_HIDDEN_POS) if camera is None else _behind_camera(base, camera)
     world = spec.worldbody
     box = mujoco.mjtGeom.mjGEOM_BOX
-    common = dict(contype=0, conaffinity=0, group=0, pos=list(_HIDDEN_POS))
+    common = dict(contype=0, conaffinity=0, group=0, pos=hidden)
     world.add_geom(
         name="dr_wall", type=box, size=[3.0, 0.01, 2.0], rgba=[0.5, 0.5, 0.5, 1], **common
     )
@@ -67,6 +84,141 @@ def build_dr_model(path=None, n_distractors: int = 6) -> mujoco.MjModel:
     return m
 
 
+def camera_T_W(m: mujoco.MjModel, camera: str) -> np.ndarray:
+    """The OpenCV optical frame of ``camera`` in the MuJoCo world (at qpos = 0)."""
+    cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if cam < 0:
+        raise ValueError(f"camera: no camera {camera!r} in the model")
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_camlight(m, d)
+    T = np.eye(4)
+    T[:3, :3] = d.cam_xmat[cam].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = d.cam_xpos[cam]
+    return T
+
+
+def _behind_camera(m: mujoco.MjModel, camera: str) -> list[float]:
+    T = camera_T_W(m, camera)
+    return [float(v) for v in T[:3, 3] - 50.0 * T[:3, 2]]
+
+
+def dr_frame(T_W_C, center_W) -> np.ndarray:
+    """T_W_F: the frame F in which ``Randomizer`` draws the light and the wall (the shipped
+    scene's world), placed in another scene's world W so that its camera looks at the
+    workspace as the shipped camera does: F's y axis is the camera's horizontal viewing
+    direction, z is up, and the workspace centre ``center_W`` sits at F's (0.3, 0, 0.2)
+    (the shipped scene's; its camera is at (0.3, -1, 0.2) looking along +y)."""
+    T_W_C = np.asarray(T_W_C, np.float64)
+    fwd = np.asarray(center_W, np.float64) - T_W_C[:3, 3]
+    fwd[2] = 0.0
+    if np.linalg.norm(fwd) < 1e-6:  # looking straight down: the optical axis's heading
+        fwd = T_W_C[:3, 2] * np.array([1.0, 1.0, 0.0])
+    if np.linalg.norm(fwd) < 1e-9:
+        fwd = np.array([0.0, 1.0, 0.0])
+    y = fwd / np.linalg.norm(fwd)
+    z = np.array([0.0, 0.0, 1.0])
+    x = np.cross(y, z)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], 1)
+    T[:3, 3] = np.asarray(center_W, np.float64) - T[:3, :3] @ _SHIPPED_CENTER
+    return T
+
+
+_SHIPPED_CENTER = np.array([0.3, 0.0, 0.2])  # the light's aim point in the shipped scene
+
+
+def _model_arrays(m: mujoco.MjModel) -> dict[str, np.ndarray]:
+    out = {}
+    for f in dir(m):
+        if f.startswith("_"):
+            continue
+        try:
+            v = getattr(m, f)
+        except Exception:  # noqa: BLE001, S112 - properties that cannot be read
+            continue
+        if isinstance(v, np.ndarray):
+            out[f] = v
+    for f in ("offwidth", "offheight"):
+        out[f"vis.global_.{f}"] = np.array(getattr(m.vis.global_, f))
+    for f in ("extent", "center", "meansize"):
+        out[f"stat.{f}"] = np.array(getattr(m.stat, f))
+    return out
+
+
+def _differs(a, b, fields, i) -> bool:
+    return any(not np.array_equal(getattr(a, f)[i], getattr(b, f)[i]) for f in fields)
+
+
+def _set_quat_pose(elem, pos, quat) -> None:
+    elem.pos = np.array(pos, np.float64)
+    elem.quat = np.array(quat, np.float64)
+    elem.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT
+
+
+def _replay_edits(spec: mujoco.MjSpec, like: mujoco.MjModel, path: Path) -> None:
+    """Write into ``spec`` (of ``path``) the values by which ``like`` differs from the
+    plain compile of ``path``: the cameras' poses, modes, resolutions and intrinsics, the
+    poses and sizes of named geoms and sites, body poses and the offscreen buffer size.
+    ``spec`` must then compile to ``like`` exactly (checked)."""
+    m0 = spec.compile()
+    if (m0.ncam, m0.ngeom, m0.nsite, m0.nbody, m0.nq) != (
+        like.ncam,
+        like.ngeom,
+        like.nsite,
+        like.nbody,
+        like.nq,
+    ):
+        raise RuntimeError(f"like: not a model of {path} (other element counts)")
+
+    def named(kind, i, name):
+        if not name:
+            raise RuntimeError(f"like: unnamed {kind} {i} differs from {path}'s")
+        return getattr(spec, kind)(name)
+
+    cam_fields = [f for f in dir(like) if f.startswith("cam_")]
+    for i in range(like.ncam):
+        if not _differs(m0, like, cam_fields, i):
+            continue
+        c = named("camera", i, like.camera(i).name)
+        _set_quat_pose(c, like.cam_pos[i], like.cam_quat[i])
+        c.mode = mujoco.mjtCamLight(int(like.cam_mode[i]))
+        intr = ("cam_resolution", "cam_sensorsize", "cam_intrinsic", "cam_fovy")
+        if _differs(m0, like, intr, i):
+            c.resolution = np.array(like.cam_resolution[i], np.float64)
+            c.sensor_size = np.array(like.cam_sensorsize[i], np.float64)
+            c.focal_length = np.array(like.cam_intrinsic[i][:2], np.float64)
+            c.principal_length = np.array(like.cam_intrinsic[i][2:], np.float64)
+            c.focal_pixel = np.zeros(2)
+            c.principal_pixel = np.zeros(2)
+    for kind, n, pre in (("geom", like.ngeom, "geom_"), ("site", like.nsite, "site_")):
+        for i in range(n):
+            if not _differs(m0, like, [pre + "pos", pre + "quat", pre + "size"], i):
+                continue
+            e = named(kind, i, getattr(like, kind)(i).name)
+            _set_quat_pose(e, getattr(like, pre + "pos")[i], getattr(like, pre + "quat")[i])
+            e.size = np.array(getattr(like, pre + "size")[i], np.float64)
+    for i in range(1, like.nbody):
+        if _differs(m0, like, ["body_pos", "body_quat"], i):
+            _set_quat_pose(named("body", i, like.body(i).name), like.body_pos[i], like.body_quat[i])
+    g = spec.visual.global_
+    g.offwidth = int(like.vis.global_.offwidth)
+    g.offheight = int(like.vis.global_.offheight)
+    got, want = _model_arrays(spec.compile()), _model_arrays(like)
+    bad = sorted(
+        k
+        for k in got.keys() | want.keys()
+        if k not in got
+        or k not in want
+        or not (got[k].shape == want[k].shape and np.array_equal(got[k], want[k], equal_nan=True))
+    )
+    if bad:
+        raise RuntimeError(
+            f"build_dr_model: could not rebuild the edited model of {path} from its MJCF "
+            f"(these arrays differ: {', '.join(bad[:12])})"
+        )
+
+
 def _rand_rotation_quat(rng) -> np.ndarray:
     q = rng.standard_normal(4)
     return q / np.linalg.norm(q)
@@ -85,14 +237,27 @@ class Randomizer:
       model: the MjModel that is drawn (mutated in place).
       K: (3, 3) camera intrinsics (``scene.K``); the camera pose is read from ``model``.
       image_size: (W, H).
+      camera: the camera's name in ``model`` (``scene.names[1]``).
+      frame: None (the shipped scene) or T_W_F (4, 4), where the light and the wall
+        drawn in the shipped scene's world F go in this model's world W (``dr_frame``).
     """
 
-    def __init__(self, model: mujoco.MjModel, K, image_size=(640, 480)):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        K,
+        image_size=(640, 480),
+        camera: str = "realsense",
+        frame=None,
+    ):
         if not isinstance(model, mujoco.MjModel):
             raise ValueError(f"model: a mujoco.MjModel, got {type(model)}")
         m = self.model = model
         self.K = np.asarray(K, np.float64)
         self.image_size = tuple(int(v) for v in image_size)
+        self.frame = None if frame is None else np.asarray(frame, np.float64)
+        if self.frame is not None and self.frame.shape != (4, 4):
+            raise ValueError(f"frame: a (4, 4) transform, got shape {self.frame.shape}")
 
         def gid(name):
             return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
@@ -103,6 +268,13 @@ class Randomizer:
         self.distractors = []
         while (g := gid(f"dr_distractor_{len(self.distractors)}")) >= 0:
             self.distractors.append(g)
+        if self.frame is not None:
+            # The DR geoms are compiled unrotated, so MuJoCo copies their orientation from
+            # the world body (geom_sameframe) and ignores geom_quat: the wall's yaw and the
+            # distractors' rotations draw nothing. A cell's DR model honours them (the
+            # shipped scene's frames stay as they were rendered).
+            for g in (self.wall, *self.distractors):
+                m.geom_sameframe[g] = 0
         self.table = gid("table")
         self.table_mat = int(m.geom_matid[self.table]) if self.table >= 0 else -1
         dr = {self.wall, *self.distractors}
@@ -129,14 +301,7 @@ class Randomizer:
         }
         hl = m.vis.headlight
         self._nom_head = (hl.ambient.copy(), hl.diffuse.copy(), hl.specular.copy())
-        d = mujoco.MjData(m)
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_camlight(m, d)
-        cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "realsense")
-        T = np.eye(4)
-        T[:3, :3] = d.cam_xmat[cam].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
-        T[:3, 3] = d.cam_xpos[cam]
-        self.T_W_C = T  # OpenCV camera frame C in the MuJoCo world W
+        self.T_W_C = camera_T_W(m, camera)  # OpenCV camera frame C in the MuJoCo world W
 
     def nominal(self) -> None:
         """Write the scene's nominal look (DR geoms parked behind the camera)."""
@@ -161,8 +326,11 @@ class Randomizer:
         for i in range(m.nlight):
             az, el = rng.uniform(0, 2 * np.pi), rng.uniform(20 * _D, 90 * _D)
             d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+            pos = np.array([0.3, 0.0, 0.2]) - rng.uniform(1.0, 2.5) * d
+            if self.frame is not None:
+                d, pos = self.frame[:3, :3] @ d, self.frame[:3, :3] @ pos + self.frame[:3, 3]
             m.light_dir[i] = d
-            m.light_pos[i] = np.array([0.3, 0.0, 0.2]) - rng.uniform(1.0, 2.5) * d
+            m.light_pos[i] = pos
             m.light_diffuse[i] = rng.uniform(0.2, 1.2) * (1 + rng.uniform(-0.15, 0.15, 3))
             m.light_ambient[i] = rng.uniform(0.0, 0.3)
             m.light_specular[i] = rng.uniform(0.0, 0.5)
@@ -178,7 +346,13 @@ class Randomizer:
         # Wall behind the robot, or the nominal black background.
         if rng.random() < 0.7:
             m.geom_pos[self.wall] = (rng.uniform(-0.2, 0.8), rng.uniform(0.6, 1.2), 0.0)
-            m.geom_quat[self.wall] = _yaw_quat(rng.uniform(-25 * _D, 25 * _D))
+            yaw = rng.uniform(-25 * _D, 25 * _D)
+            m.geom_quat[self.wall] = _yaw_quat(yaw)
+            if self.frame is not None:
+                F = self.frame
+                p = F[:3, :3] @ m.geom_pos[self.wall] + F[:3, 3]
+                m.geom_pos[self.wall] = (p[0], p[1], 0.0)
+                m.geom_quat[self.wall] = _yaw_quat(yaw + np.arctan2(F[1, 0], F[0, 0]))
             m.geom_rgba[self.wall, :3] = rng.uniform(0.0, 1.0, 3)
         # Arm links: one colour, each link perturbed.
         base = rng.uniform(0.0, 1.0, 3)

@@ -31,6 +31,7 @@ from squeeze_jax.perception.dataset.config import (
     SPLITS,
     DatasetConfig,
     DatasetError,
+    cell_record,
     frame_seeds,
     split_key_seed,
 )
@@ -59,8 +60,8 @@ def _run_task(task: dict) -> tuple[str, int, int]:
     return task["split"], task["index"], len(task["seed"])
 
 
-def _make_cmd(path) -> str:
-    return f"python make_dataset.py --out {path}"
+def _make_cmd(path, cell=None) -> str:
+    return f"python make_dataset.py --out {path}" + ("" if cell is None else f" --cell {cell}")
 
 
 def _read_shard(path: Path) -> dict[str, np.ndarray]:
@@ -94,8 +95,8 @@ def plan_tasks(config: DatasetConfig, out: Path) -> list[dict]:
         if n == 0:
             continue
         ks = split_key_seed(config.seed, si)
-        q, pose6 = sample_poses(ks, n, config.ranges, config.pose_block)
-        labels = keypoint_labels(q)
+        q, pose6 = sample_poses(ks, n, config.ranges, config.pose_block, cell=config.cell)
+        labels = keypoint_labels(q, config.cell)
         seeds = frame_seeds(config.seed, si, n)
         shards = ShardSet(out / split)
         for j, a in enumerate(range(0, n, config.shard_size)):
@@ -185,12 +186,12 @@ def _meta(config, out, tasks, command, complete, run=None) -> dict:
             "jax": jax.__version__,
         },
     }
-    meta["arrays"]["coarse"]["shape"] = [
-        480 // config.coarse_factor,
-        640 // config.coarse_factor,
-        3,
-    ]
-    meta["arrays"]["crop"]["shape"] = [config.crop_out, config.crop_out, 3]
+    shapes = config.array_shapes()
+    for k in ("coarse", "crop", "q"):
+        meta["arrays"][k]["shape"] = list(shapes[k])
+    if config.cell is not None:  # (the shipped scene's meta is as it was before cells)
+        meta["cell"] = cell_record(config.cell)
+        meta["image_size"] = list(config.image_size)
     if run is not None:
         meta["run"] = run
     return meta
@@ -335,10 +336,12 @@ def load_split(path, split: str, keys=None) -> dict[str, np.ndarray]:
         raise DatasetError(
             f"{meta_path}: unreadable ({e}); make the dataset again with `{_make_cmd(path)}`"
         ) from e
+    params = meta.get("params")
+    cell = params.get("cell") if isinstance(params, dict) else None
     if not meta.get("complete"):
         raise DatasetError(
             f"{path}: the dataset is incomplete (an interrupted run?); finish "
-            f"it with `{_make_cmd(path)} --resume`"
+            f"it with `{_make_cmd(path, cell)} --resume`"
         )
     parts = {k: [] for k in keys}
     for name, n in zip(info["shards"], info["shard_counts"]):
@@ -353,7 +356,7 @@ def load_split(path, split: str, keys=None) -> dict[str, np.ndarray]:
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
             raise DatasetError(
                 f"{f}: missing or corrupt shard ({type(e).__name__}: {e}); "
-                f"regenerate it with `{_make_cmd(path)} --resume`"
+                f"regenerate it with `{_make_cmd(path, cell)} --resume`"
             ) from e
     if not info["shards"]:
         return {k: np.zeros((0,) + tuple(meta["arrays"][k]["shape"]), ARRAYS[k][1]) for k in keys}
