@@ -4,6 +4,7 @@
     python benchmarks/keypoint_cnn.py repeatability   # 200 poses x 4 image-noise draws
     python benchmarks/keypoint_cnn.py speed           # images/s, batched
     python benchmarks/keypoint_cnn.py all --out docs/figures   # the three, as docs/perception.md
+    python benchmarks/keypoint_cnn.py errors --marker  # the same poses, the plate drawn
 
 ``errors`` draws ``--poses`` initial poses in the paper's episode ranges
 (``sj.sample_initial`` with key ``PRNGKey(6_000_011)``, used for nothing else; the network
@@ -72,8 +73,9 @@ def _fmt(s) -> str:
     )
 
 
-def _render_and_estimate(scene, q, keys, kp, rgbd, progress=True, batch=16):
-    """Render each configuration (RGB-D) and estimate with both variants on that frame."""
+def _render_and_estimate(scene, q, keys, kp, rgbd, progress=True, batch=16, marker=False):
+    """Render each configuration (RGB-D; with the target plate drawn on the gripper if
+    ``marker``) and estimate with both variants on that frame."""
     from tqdm.auto import tqdm
 
     n = len(q)
@@ -81,7 +83,7 @@ def _render_and_estimate(scene, q, keys, kp, rgbd, progress=True, batch=16):
     T_d, v_d = np.tile(np.eye(4), (n, 1, 1)), np.zeros(n, bool)
     uv, conf, reasons = np.zeros((n, 9, 2)), np.zeros((n, 9)), [""] * n
     reasons_d = [""] * n
-    with Renderer(scene, marker=False) as r:
+    with Renderer(scene, marker=marker) as r:
         bar = tqdm(total=n, desc="render + estimate", unit="frame", disable=not progress)
         for i0 in range(0, n, batch):
             idx = range(i0, min(i0 + batch, n))
@@ -114,7 +116,9 @@ def errors(args) -> dict:
     kp = keypoints.KeypointEstimator(args.weights)
     rgbd = image_estimators.RGBDKeypointEstimator(kp)
     t0 = time.time()
-    T_rgb, v_rgb, T_d, v_d, uv, conf, reasons = _render_and_estimate(scene, q, keys, kp, rgbd)
+    T_rgb, v_rgb, T_d, v_d, uv, conf, reasons = _render_and_estimate(
+        scene, q, keys, kp, rgbd, marker=args.marker
+    )
     seconds = time.time() - t0
     from squeeze_jax.robot import camera
 
@@ -122,10 +126,11 @@ def errors(args) -> dict:
         jax.vmap(lambda T: camera.project_unchecked(scene.K, T, scene.keypoints_E)[0])(T_true)
     )
     kp_err = np.linalg.norm(uv - uv_true, axis=-1)  # (n, 9)
-    out = {"n": int(len(q)), "seconds": seconds, "variants": {}}
+    out = {"n": int(len(q)), "seconds": seconds, "marker": bool(args.marker), "variants": {}}
     print(
         f"{len(q)} held-out poses (PRNGKey({ERRORS_KEY}), paper episode ranges), one rendered "
-        f"RGB-D frame each (noise PRNGKey({NOISE_KEY})), {seconds:.0f} s"
+        f"RGB-D frame each (noise PRNGKey({NOISE_KEY})"
+        f"{'; the target plate drawn on the gripper' if args.marker else ''}), {seconds:.0f} s"
     )
     print()
     print("| estimator | error | mean±std | median±MAD | P90 | P99 |")
@@ -320,6 +325,9 @@ def main(argv=None) -> int:
     ap.add_argument("--draws", type=int, default=4)
     ap.add_argument("--weights", type=Path, default=None, help="default: the shipped network")
     ap.add_argument("--out", type=Path, default=None, help="folder for the figure")
+    ap.add_argument(
+        "--marker", action="store_true", help="errors: draw the target plate on the gripper"
+    )
     ap.add_argument("--json", type=Path, default=None, help="write the errors summary here")
     args = ap.parse_args(argv)
     todo = ("errors", "repeatability", "speed") if args.what == "all" else (args.what,)

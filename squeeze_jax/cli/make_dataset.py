@@ -4,6 +4,7 @@
     python make_dataset.py --out data/keypoints --resume    # finish an interrupted run
     python make_dataset.py --out data/keypoints --preview 8 # docs/figures/keypoint_dataset.png
     python make_dataset.py --cell ur5e --out data/keypoints_ur5e   # a cell's scene
+    python make_dataset.py --plate-fraction 0.35 --held-fraction 0.35 --out data/kp_occ
 
 ``--cell FILE`` (a cell file, or a shipped cell's name) renders that cell: its arm, its
 camera at its resolution and intrinsics, poses in its data box (``ranges.data``); without
@@ -35,6 +36,18 @@ def main(argv=None) -> int:
     p.add_argument("--shard-size", type=int, default=d.shard_size)
     p.add_argument("--nominal-fraction", type=float, default=d.nominal_fraction)
     p.add_argument(
+        "--plate-fraction",
+        type=float,
+        default=d.plate_fraction,
+        help="share of frames that draw the target plate on the gripper (default 0)",
+    )
+    p.add_argument(
+        "--held-fraction",
+        type=float,
+        default=d.held_fraction,
+        help="share of frames with an occluder held across the gripper (default 0)",
+    )
+    p.add_argument(
         "--cell",
         default=None,
         metavar="FILE",
@@ -63,6 +76,8 @@ def main(argv=None) -> int:
             seed=a.seed,
             shard_size=a.shard_size,
             nominal_fraction=a.nominal_fraction,
+            plate_fraction=a.plate_fraction,
+            held_fraction=a.held_fraction,
             cell=a.cell,
         )
     except ValueError as e:

@@ -9,6 +9,7 @@ shards of 3, one process) is rendered per module.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -247,6 +248,79 @@ def test_missing_corrupt_and_resume(tiny, tmp_path):
             resume=True,
             progress=False,
         )
+
+
+OCC = ds.DatasetConfig(train=4, val=1, test=1, seed=7, plate_fraction=1.0, held_fraction=1.0)
+
+
+@pytest.fixture(scope="module")
+def held_parts(scene):
+    _gl_or_skip()
+    r = render.Renderer(scene, marker=False, mj_model=ds.build_dr_model(held=True))
+    rz = ds.Randomizer(r.model, np.asarray(scene.K), scene.image_size)
+    yield r, rz
+    r.close()
+
+
+def test_the_drawn_plate_is_the_marker_renderers_and_occluders_hide_keypoints(scene, held_parts):
+    """Occluders (deliverable: the target plate on the gripper, a plate, cylinder or box
+    held across it). A nominal frame with only the plate drawn is, byte for byte, what
+    ``Renderer(scene, marker=True)`` renders; with a held occluder its occlusion flags
+    agree with mj_ray against every drawn geom (the occluder included), and over frames
+    each of the three occluders is drawn and hides keypoints."""
+    r, rz = held_parts
+    q, _ = ds.sample_poses(3, 4, ds.DATA_RANGES)
+    lab = ds.keypoint_labels(q)
+    only_plate = dataclasses.replace(OCC, held_fraction=0.0)
+    seed = next(k for k in range(100) if ds.is_nominal(k, OCC.nominal_fraction))
+    args = (lab["uv"][0], lab["z"][0], lab["in_image"][0])
+    ex = ds.make_example(r, rz, q[0], seed, *args, only_plate, keep_frame=True)
+    with render.Renderer(scene, marker=True) as r1:
+        ref = r1.render(q[0], seed, depth=False).rgb
+    np.testing.assert_array_equal(ex["rgb"], ref)
+    kp = np.asarray(scene.keypoints_E, np.float64)
+    held = {g: 0 for g in rz.held}
+    agree = total = n_occ = 0
+    for seed in range(20, 44):
+        j = seed % len(q)
+        ex = ds.make_example(r, rz, q[j], seed, lab["uv"][j], lab["z"][j], lab["in_image"][j], OCC)
+        shown = [g for g in rz.held if r.model.geom_group[g] == 2]
+        assert len(shown) == 1 and all(r.model.geom_group[g] == 2 for g in rz.plate)
+        held[shown[0]] += 1
+        p_C = kp @ lab["T_C_E"][j][:3, :3].T + lab["T_C_E"][j][:3, 3]
+        p_W = p_C @ rz.T_W_C[:3, :3].T + rz.T_W_C[:3, 3]
+        for k in range(9):
+            vec = p_W[k] - rz.T_W_C[:3, 3]
+            dist = np.linalg.norm(vec)
+            gid = np.array([-1], np.int32)
+            groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)  # the plate and occluder: group 2
+            hit = mujoco.mj_ray(r.model, r.data, rz.T_W_C[:3, 3], vec / dist, groups, 1, -1, gid)
+            occ_ray = hit >= 0 and hit * p_C[k, 2] / dist < p_C[k, 2] - OCC.occlusion_tol_m
+            agree += bool(occ_ray) == bool(ex["occluded"][k])
+            total += 1
+            n_occ += bool(ex["occluded"][k])
+    print(f"occluders: drawn {list(held.values())}; mj_ray agrees on {agree}/{total}, {n_occ} hid")
+    assert min(held.values()) > 0  # plate, cylinder and box each drawn
+    assert agree >= 0.9 * total, (agree, total)
+    assert n_occ > 0.2 * total  # the plate and the occluders hide a good share
+
+
+def test_without_occluders_frames_and_params_are_as_before():
+    """plate_fraction = held_fraction = 0 (the default) draws nothing more from a frame's
+    stream and stores the parameters as before occluders existed."""
+    d = ds.DatasetConfig().to_dict()
+    assert "plate_fraction" not in d and "held_fraction" not in d
+    assert ds.DatasetConfig.from_dict(OCC.to_dict()) == OCC
+    rng = np.random.default_rng(3)
+    before = rng.bit_generator.state
+
+    class _Nothing:
+        pass
+
+    assert ds.Randomizer.occlude(_Nothing(), rng, 0.0, 0.0) == (False, -1)
+    assert rng.bit_generator.state == before
+    with pytest.raises(ValueError, match="^held_fraction"):
+        ds.DatasetConfig(held_fraction=2.0)
 
 
 def test_config_checks():

@@ -82,6 +82,11 @@ class DatasetConfig:
       crop_jitter_px: std of the crop centre's jitter (full-res px, per axis).
       color_sigma_max: DR frames draw the colour noise std uniformly in [0, this].
       occlusion_tol_m: depth margin of the occlusion test (m).
+      plate_fraction: probability that a frame (nominal or randomised) draws the target
+        plate on the gripper, as the marker estimators' frames show it.
+      held_fraction: probability that a frame draws one occluder held across the gripper
+        (a plate, a cylinder or a box; ``Randomizer.occlude``). With both 0 (the default,
+        the shipped network's dataset) frames are drawn as before occluders existed.
       pose_block: poses are drawn in blocks of this many candidates (a split's first poses
         do not depend on its size).
       ranges: pose6 sampling box (default ``DATA_RANGES``, or the cell's data box
@@ -104,6 +109,8 @@ class DatasetConfig:
     crop_jitter_px: float = 6.0
     color_sigma_max: float = 0.02
     occlusion_tol_m: float = 0.02
+    plate_fraction: float = 0.0
+    held_fraction: float = 0.0
     pose_block: int = 256
     ranges: PoseRanges | None = None
     cell: str | None = None
@@ -136,6 +143,8 @@ class DatasetConfig:
             ("crop_jitter_px", 1e3),
             ("color_sigma_max", 1.0),
             ("occlusion_tol_m", 10.0),
+            ("plate_fraction", 1.0),
+            ("held_fraction", 1.0),
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float | np.floating) and 0.0 <= float(v) <= hi):
@@ -183,6 +192,8 @@ class DatasetConfig:
         }
         if self.cell is None:  # the shipped scene: the parameters as before cells existed
             del d["cell"]
+        if self.plate_fraction == 0 and self.held_fraction == 0:  # as before occluders
+            del d["plate_fraction"], d["held_fraction"]
         return d
 
     @classmethod

@@ -59,9 +59,11 @@ def make_example(
     ``in_image`` (9,) (``keypoint_labels``).
 
     The frame's ``seed`` draws (in order, from ``default_rng([seed, 1])``) whether it is
-    nominal, the crop jitter and the DR look; the colour noise comes from
-    ``default_rng(seed)`` exactly as ``Renderer.render(q, seed)`` draws it, so a nominal
-    example equals the nominal renderer's noisy frame with the same seed.
+    nominal, the crop jitter, the DR look and its occluders (``Randomizer.occlude`` with
+    ``config.plate_fraction`` and ``config.held_fraction``, on nominal frames too); the
+    colour noise comes from ``default_rng(seed)`` exactly as ``Renderer.render(q, seed)``
+    draws it, so a nominal example equals the nominal renderer's noisy frame with the same
+    seed.
 
     Args:
       renderer: ``Renderer(scene, marker=False, mj_model=build_dr_model())`` (or a cell's,
@@ -91,6 +93,8 @@ def make_example(
     else:
         randomizer.randomize(rng, uv, z)
         sigma = float(rng.uniform(0.0, config.color_sigma_max))
+    # The occluders come last in the stream: without them a frame draws what it drew before.
+    randomizer.occlude(rng, config.plate_fraction, config.held_fraction)
     frame = renderer.render(q, None, depth=True)
     rgb = _color_noise(frame.rgb, seed, sigma)
     H, W = rgb.shape[:2]
@@ -110,16 +114,19 @@ def make_example(
     return ex
 
 
-def cell_dr_model(cell: str, n_distractors: int = 6):
+def cell_dr_model(cell: str, n_distractors: int = 6, *, held: bool = False):
     """The DR model of the cell at path ``cell``: its MJCF with the cell's in-memory edits
     (camera pose, intrinsics, resolution, target), checked to compile to exactly the cell's
-    ``scene.mj_model``, plus the DR geoms parked behind its camera."""
+    ``scene.mj_model``, plus the DR geoms parked behind its camera (and the held occluders
+    on its gripper with ``held``)."""
     from squeeze_jax.perception.dataset.config import dataset_cell
     from squeeze_jax.robot.cell_file import parse_cell
 
     c = dataset_cell(cell)
     mjcf = parse_cell(c.spec, Path(c.path).parent, str(c.path)).mjcf
-    return build_dr_model(mjcf, n_distractors, like=c.scene.mj_model, camera=c.scene.names[1])
+    return build_dr_model(
+        mjcf, n_distractors, like=c.scene.mj_model, camera=c.scene.names[1], held=held
+    )
 
 
 class ExampleRenderer:
@@ -132,10 +139,11 @@ class ExampleRenderer:
 
         self.config = config
         scene = scene32(config.cell)
+        held = config.held_fraction > 0
         if config.cell is None:
-            model = build_dr_model(n_distractors=config.n_distractors)
+            model = build_dr_model(n_distractors=config.n_distractors, held=held)
         else:
-            model = cell_dr_model(config.cell, config.n_distractors)
+            model = cell_dr_model(config.cell, config.n_distractors, held=held)
         self.renderer = Renderer(scene, marker=False, mj_model=model)
         if config.cell is None:
             self.randomizer = Randomizer(self.renderer.model, np.asarray(scene.K), scene.image_size)

@@ -1,6 +1,8 @@
-"""Domain randomisation of the scene: the DR model (``build_dr_model``: a background wall
-and distractor shapes added to the MJCF) and ``Randomizer``, which draws a frame's look
-(light, colours, wall, distractors) into the model from the frame's generator.
+"""Domain randomisation of the scene: the DR model (``build_dr_model``: a background wall,
+distractor shapes and, optionally, occluders held by the gripper added to the MJCF) and
+``Randomizer``, which draws a frame's look (light, colours, wall, distractors) and its
+occluders (the target plate, a held plate, cylinder or box) into the model from the
+frame's generator.
 """
 
 from __future__ import annotations
@@ -17,10 +19,17 @@ __all__ = ["Randomizer", "build_dr_model", "camera_T_W", "dr_frame"]
 
 _D = np.pi / 180.0
 _HIDDEN_POS = (0.0, -50.0, 0.0)  # behind the camera (at y = -1, looking along +y)
+HELD = ("dr_held_plate", "dr_held_cylinder", "dr_held_box")  # build_dr_model(held=True)
+_SHOWN, _HIDDEN_GROUP = 2, 3  # geom groups the renderer draws / hides (Renderer._opt)
 
 
 def build_dr_model(
-    path=None, n_distractors: int = 6, *, like=None, camera: str | None = None
+    path=None,
+    n_distractors: int = 6,
+    *,
+    like=None,
+    camera: str | None = None,
+    held: bool = False,
 ) -> mujoco.MjModel:
     """The scene's MjModel with a background wall and ``n_distractors`` distractor shapes.
 
@@ -28,7 +37,10 @@ def build_dr_model(
     sphere, cylinder, capsule in turn), group 0, colliding with nothing, parked behind the
     camera (invisible) until ``Randomizer`` places them. The joints, ``qpos`` layout and
     the model statistics (hence the renderer's near / far planes) are the scene's, so the
-    nominal look renders exactly as ``scene.mj_model`` does.
+    nominal look renders exactly as ``scene.mj_model`` does. With ``held``, three geoms
+    ``HELD`` (a thin box, a cylinder, a box) are added to the gripper's body (the body of
+    its first group-1 geom) in group 3, which the renderer hides, until
+    ``Randomizer.occlude`` shows one.
 
     Args:
       path: the MJCF (default ``squeeze_jax.robot.scene.default_scene_path()``).
@@ -75,6 +87,23 @@ def build_dr_model(
             rgba=[0.5, 0.5, 0.5, 1],
             **common,
         )
+    if held:
+        grip = [g for g in range(base.ngeom) if base.geom_group[g] == 1]
+        if not grip:
+            raise ValueError("held: the scene has no gripper geoms (group 1) to attach them to")
+        body_name = mujoco.mj_id2name(base, mujoco.mjtObj.mjOBJ_BODY, base.geom_bodyid[grip[0]])
+        body = spec.body(body_name)
+        for name, t in zip(HELD, (box, mujoco.mjtGeom.mjGEOM_CYLINDER, box), strict=True):
+            body.add_geom(
+                name=name,
+                type=t,
+                size=[0.02, 0.02, 0.02],
+                rgba=[0.5, 0.5, 0.5, 1],
+                contype=0,
+                conaffinity=0,
+                group=_HIDDEN_GROUP,
+                mass=0.0,
+            )
     spec.stat.extent = base.stat.extent
     spec.stat.center = base.stat.center
     spec.stat.meansize = base.stat.meansize
@@ -219,6 +248,19 @@ def _replay_edits(spec: mujoco.MjSpec, like: mujoco.MjModel, path: Path) -> None
         )
 
 
+def _gripper_box(m: mujoco.MjModel, gripper, held_geom) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half extents (3,) of the gripper geoms' bounding spheres' box, in the
+    frame of the body that holds the occluders (at qpos0)."""
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    b = m.geom_bodyid[held_geom]
+    R, p = d.xmat[b].reshape(3, 3), d.xpos[b]
+    local = (d.geom_xpos[gripper] - p) @ R  # R^T (x - p), row-wise
+    r = m.geom_rbound[gripper][:, None]
+    lo, hi = (local - r).min(0), (local + r).max(0)
+    return (lo + hi) / 2, (hi - lo) / 2
+
+
 def _rand_rotation_quat(rng) -> np.ndarray:
     q = rng.standard_normal(4)
     return q / np.linalg.norm(q)
@@ -275,9 +317,13 @@ class Randomizer:
             # shipped scene's frames stay as they were rendered).
             for g in (self.wall, *self.distractors):
                 m.geom_sameframe[g] = 0
+        self.held = [gid(n) for n in HELD] if gid(HELD[0]) >= 0 else []
+        self.plate = [g for g in range(m.ngeom) if m.geom_group[g] == 4]
+        for g in self.held:  # compiled at the body's origin: draw their geom_pos / quat
+            m.geom_sameframe[g] = 0
         self.table = gid("table")
         self.table_mat = int(m.geom_matid[self.table]) if self.table >= 0 else -1
-        dr = {self.wall, *self.distractors}
+        dr = {self.wall, *self.distractors, *self.held}
         self.arm = [
             g
             for g in range(m.ngeom)
@@ -288,6 +334,7 @@ class Randomizer:
             f: getattr(m, f).copy()
             for f in (
                 "geom_rgba",
+                "geom_group",
                 "geom_pos",
                 "geom_quat",
                 "geom_size",
@@ -302,6 +349,7 @@ class Randomizer:
         hl = m.vis.headlight
         self._nom_head = (hl.ambient.copy(), hl.diffuse.copy(), hl.specular.copy())
         self.T_W_C = camera_T_W(m, camera)  # OpenCV camera frame C in the MuJoCo world W
+        self._grip_box = _gripper_box(m, self.gripper, self.held[0]) if self.held else None
 
     def nominal(self) -> None:
         """Write the scene's nominal look (DR geoms parked behind the camera)."""
@@ -366,6 +414,44 @@ class Randomizer:
         # Distractors.
         for g in self.distractors:
             self._place_distractor(g, rng, uv, z, p_occlude)
+
+    def occlude(self, rng: np.random.Generator, p_plate: float, p_held: float) -> tuple:
+        """Draw the frame's occluders on top of its look (``nominal`` or ``randomize``):
+        the target plate (geom group 4, as ``Renderer(marker=True)`` draws it) with
+        probability ``p_plate``, and with probability ``p_held`` one held occluder crossing
+        the gripper: a plate (half sides 3-10 cm, 2-6 mm thick), a cylinder (a cable or a
+        tool: radius 0.6-3 cm, half length 4-15 cm) or a box (half sides 2-6 cm), its
+        centre uniform in the gripper's bounding box (90 %), its orientation uniform, its
+        colour random. Returns ``(plate, held)``: whether the plate is drawn, and the held
+        occluder's index in ``HELD`` (-1: none). Draws nothing from ``rng`` when both
+        probabilities are 0."""
+        if p_plate <= 0 and p_held <= 0:
+            return False, -1
+        m = self.model
+        plate = bool(rng.random() < p_plate)
+        if plate:
+            if not self.plate:
+                raise ValueError("occlude: the model has no target plate (geom group 4)")
+            m.geom_group[self.plate] = _SHOWN
+        kind = -1
+        if rng.random() < p_held:
+            if not self.held:
+                raise ValueError("occlude: no held occluders; build_dr_model(..., held=True)")
+            kind = int(rng.integers(0, 3))
+            if kind == 0:
+                size = [rng.uniform(0.03, 0.10), rng.uniform(0.03, 0.10), rng.uniform(0.002, 0.006)]
+            elif kind == 1:
+                size = [rng.uniform(0.006, 0.03), rng.uniform(0.04, 0.15), 0.0]
+            else:
+                size = list(rng.uniform(0.02, 0.06, 3))
+            c, h = self._grip_box
+            g = self.held[kind]
+            m.geom_size[g] = size
+            m.geom_pos[g] = c + rng.uniform(-0.9, 0.9, 3) * h
+            m.geom_quat[g] = _rand_rotation_quat(rng)
+            m.geom_rgba[g, :3] = rng.uniform(0.0, 1.0, 3)
+            m.geom_group[g] = _SHOWN
+        return plate, kind
 
     def _place_distractor(self, g, rng, uv, z, p_occlude) -> None:
         m = self.model
