@@ -47,6 +47,20 @@ def random_q(scene):
 
 
 @pytest.fixture(scope="session")
+def side_cell_file(tmp_path_factory) -> Path:
+    """The cell the project does not ship (``testing.cells.write_side_cell``), written once
+    per session for the image-path tests; skipped where no headless OpenGL backend is."""
+    from squeeze_jax.perception import render
+    from squeeze_jax.testing.cells import write_side_cell
+
+    try:
+        render.gl_backend()
+    except render.RenderError as e:
+        pytest.skip(str(e))
+    return write_side_cell(tmp_path_factory.mktemp("side_cell"))
+
+
+@pytest.fixture(scope="session")
 def jitted(scene):
     """Compiled library functions shared across test files (compile once per session)."""
     return {

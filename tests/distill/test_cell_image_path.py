@@ -32,7 +32,7 @@ from squeeze_jax import estimators
 from squeeze_jax.distill import collect as C
 from squeeze_jax.distill.model import SurrogateError
 from squeeze_jax.robot.view import view_sha256
-from squeeze_jax.testing.cells import SIDE_CELL_NAME, SIDE_CELL_SIZE, write_side_cell
+from squeeze_jax.testing.cells import SIDE_CELL_NAME, SIDE_CELL_SIZE
 
 ROOT = Path(__file__).resolve().parents[2]
 NAME, SIZE = SIDE_CELL_NAME, SIDE_CELL_SIZE
@@ -41,14 +41,8 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def cell_file(tmp_path_factory) -> Path:
-    from squeeze_jax.perception import render
-
-    try:
-        render.gl_backend()
-    except render.RenderError as e:
-        pytest.skip(str(e))
-    return write_side_cell(tmp_path_factory.mktemp("cell"))
+def cell_file(side_cell_file) -> Path:
+    return side_cell_file  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -101,30 +101,38 @@ def test_labels_match_opencv_and_mujoco(tiny, scene, parts):
         np.testing.assert_allclose(np.linalg.inv(T_W_C) @ T_W_E, T, atol=1e-9)
 
 
+def _ray_agreement(scene, r, rz, T_C_E, occluded, config):
+    """(agree, total, occluded): how many of the 9 keypoints' ``occluded`` flags mj_ray from
+    the camera agrees with, against the geoms drawn now (groups 0-2: arm, gripper, and the
+    plate and held occluders when shown)."""
+    kp = np.asarray(scene.keypoints_E, np.float64)
+    p_C = kp @ T_C_E[:3, :3].T + T_C_E[:3, 3]
+    p_W = p_C @ rz.T_W_C[:3, :3].T + rz.T_W_C[:3, 3]
+    agree = 0
+    for k in range(9):
+        vec = p_W[k] - rz.T_W_C[:3, 3]
+        dist = np.linalg.norm(vec)
+        gid = np.array([-1], np.int32)
+        groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)
+        hit = mujoco.mj_ray(r.model, r.data, rz.T_W_C[:3, 3], vec / dist, groups, 1, -1, gid)
+        # depth test: the surface along the ray is > tol in front of the keypoint
+        occ_ray = hit >= 0 and hit * p_C[k, 2] / dist < p_C[k, 2] - config.occlusion_tol_m
+        agree += bool(occ_ray) == bool(occluded[k])
+    return agree, 9, int(np.sum(occluded))
+
+
 def test_occlusion_agrees_with_ray_casting(scene, parts):
     """occluded vs mj_ray from the camera to each keypoint against the drawn geoms (those
     of this frame's DR look); the two differ only at silhouette edges."""
     r, rz = parts
     q, _ = ds.sample_poses(3, 3, ds.DATA_RANGES)
     lab = ds.keypoint_labels(q)
-    kp = np.asarray(scene.keypoints_E, np.float64)
     agree, total, n_occ = 0, 0, 0
     for i, seed in enumerate([11, 12, 13, 14, 15, 16]):
         j = i % len(q)
         ex = ds.make_example(r, rz, q[j], seed, lab["uv"][j], lab["z"][j], lab["in_image"][j], TINY)
-        p_C = kp @ lab["T_C_E"][j][:3, :3].T + lab["T_C_E"][j][:3, 3]
-        p_W = p_C @ rz.T_W_C[:3, :3].T + rz.T_W_C[:3, 3]
-        for k in range(9):
-            vec = p_W[k] - rz.T_W_C[:3, 3]
-            dist = np.linalg.norm(vec)
-            gid = np.array([-1], np.int32)
-            groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)
-            hit = mujoco.mj_ray(r.model, r.data, rz.T_W_C[:3, 3], vec / dist, groups, 1, -1, gid)
-            # depth test: the surface along the ray is > tol in front of the keypoint
-            occ_ray = hit >= 0 and hit * p_C[k, 2] / dist < p_C[k, 2] - TINY.occlusion_tol_m
-            agree += bool(occ_ray) == bool(ex["occluded"][k])
-            total += 1
-            n_occ += bool(ex["occluded"][k])
+        a, t, o = _ray_agreement(scene, r, rz, lab["T_C_E"][j], ex["occluded"], TINY)
+        agree, total, n_occ = agree + a, total + t, n_occ + o
     print(f"occlusion: depth test agrees with mj_ray on {agree}/{total}, {n_occ} occluded")
     assert agree >= 0.9 * total, (agree, total)
     assert 0 < n_occ < total  # the far corners hide behind the gripper, others do not
@@ -278,7 +286,6 @@ def test_the_drawn_plate_is_the_marker_renderers_and_occluders_hide_keypoints(sc
     with render.Renderer(scene, marker=True) as r1:
         ref = r1.render(q[0], seed, depth=False).rgb
     np.testing.assert_array_equal(ex["rgb"], ref)
-    kp = np.asarray(scene.keypoints_E, np.float64)
     held = {g: 0 for g in rz.held}
     agree = total = n_occ = 0
     for seed in range(20, 44):
@@ -287,18 +294,8 @@ def test_the_drawn_plate_is_the_marker_renderers_and_occluders_hide_keypoints(sc
         shown = [g for g in rz.held if r.model.geom_group[g] == 2]
         assert len(shown) == 1 and all(r.model.geom_group[g] == 2 for g in rz.plate)
         held[shown[0]] += 1
-        p_C = kp @ lab["T_C_E"][j][:3, :3].T + lab["T_C_E"][j][:3, 3]
-        p_W = p_C @ rz.T_W_C[:3, :3].T + rz.T_W_C[:3, 3]
-        for k in range(9):
-            vec = p_W[k] - rz.T_W_C[:3, 3]
-            dist = np.linalg.norm(vec)
-            gid = np.array([-1], np.int32)
-            groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)  # the plate and occluder: group 2
-            hit = mujoco.mj_ray(r.model, r.data, rz.T_W_C[:3, 3], vec / dist, groups, 1, -1, gid)
-            occ_ray = hit >= 0 and hit * p_C[k, 2] / dist < p_C[k, 2] - OCC.occlusion_tol_m
-            agree += bool(occ_ray) == bool(ex["occluded"][k])
-            total += 1
-            n_occ += bool(ex["occluded"][k])
+        a, t, o = _ray_agreement(scene, r, rz, lab["T_C_E"][j], ex["occluded"], OCC)
+        agree, total, n_occ = agree + a, total + t, n_occ + o
     print(f"occluders: drawn {list(held.values())}; mj_ray agrees on {agree}/{total}, {n_occ} hid")
     assert min(held.values()) > 0  # plate, cylinder and box each drawn
     assert agree >= 0.9 * total, (agree, total)

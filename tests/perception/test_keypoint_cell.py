@@ -30,7 +30,7 @@ import pytest
 
 import squeeze_jax as sj
 from squeeze_jax.perception import dataset as ds
-from squeeze_jax.testing.cells import SIDE_CELL_NAME, SIDE_CELL_SIZE, write_side_cell
+from squeeze_jax.testing.cells import SIDE_CELL_NAME, SIDE_CELL_SIZE
 
 NAME, SIZE = SIDE_CELL_NAME, SIDE_CELL_SIZE
 
@@ -38,14 +38,8 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def cell_file(tmp_path_factory) -> Path:
-    from squeeze_jax.perception import render
-
-    try:
-        render.gl_backend()
-    except render.RenderError as e:
-        pytest.skip(str(e))
-    return write_side_cell(tmp_path_factory.mktemp("cell"))
+def cell_file(side_cell_file) -> Path:
+    return side_cell_file  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
