@@ -41,12 +41,7 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def cell_file(side_cell_file) -> Path:
-    return side_cell_file  # tests/conftest.py
-
-
-@pytest.fixture(scope="module")
-def runs(cell_file, tmp_path_factory):
+def runs(side_cell_file, tmp_path_factory):
     """The three commands in the test's cell: (surrogate folder, run folder, eval folder)."""
     from squeeze_jax.cli import distill, train
     from squeeze_jax.cli import eval as eval_py
@@ -55,7 +50,7 @@ def runs(cell_file, tmp_path_factory):
     sur, run, ev = base / "marker", base / "agent", base / "eval"
     rc = distill.main(
         [
-            "--cell", str(cell_file), "--image-estimator", "marker", "--out", str(sur),
+            "--cell", str(side_cell_file), "--image-estimator", "marker", "--out", str(sur),
             "--poses", "30", "--repeat", "5", "--draws", "2", "--heldout", "10",
             "--move-starts", "1", "--fit-steps", "40", "--no-progress",
         ]
@@ -63,7 +58,7 @@ def runs(cell_file, tmp_path_factory):
     assert rc == 0
     rc = train.main(
         [
-            "--cell", str(cell_file), "--estimator", "distilled", "--estimator-path", str(sur),
+            "--cell", str(side_cell_file), "--estimator", "distilled", "--estimator-path", str(sur),
             "--steps", "16", "--num-envs", "2", "--chunk-steps", "8", "--learning-starts", "8",
             "--batch-size", "8", "--hidden", "16", "16", "--out", str(run), "--no-progress",
         ]
@@ -71,7 +66,7 @@ def runs(cell_file, tmp_path_factory):
     assert rc == 0
     rc = eval_py.main(
         [
-            "--model", str(run), "--render", "--cell", str(cell_file), "--episodes", "2",
+            "--model", str(run), "--render", "--cell", str(side_cell_file), "--episodes", "2",
             "--methods", "agent", "--table4-calibrations", "0", "--video", "1",
             "--out", str(ev),
         ]
@@ -80,12 +75,12 @@ def runs(cell_file, tmp_path_factory):
     return sur, run, ev
 
 
-def test_the_surrogate_is_fitted_in_the_cell(cell_file, runs):
+def test_the_surrogate_is_fitted_in_the_cell(side_cell_file, runs):
     sur, _, _ = runs
-    cell = sj.load_cell(cell_file)
+    cell = sj.load_cell(side_cell_file)
     cfg = json.loads((sur / "config.json").read_text())
     rec = cfg["cell"]
-    assert rec["name"] == NAME and rec["file"] == str(cell_file)
+    assert rec["name"] == NAME and rec["file"] == str(side_cell_file)
     assert rec["image_size"] == list(SIZE) and rec["marker_side"] == pytest.approx(0.12)
     assert rec["view_sha256"] == view_sha256(cell.scene)
     assert rec["view_sha256"] != view_sha256(sj.load_scene())
@@ -106,17 +101,17 @@ def test_the_surrogate_is_fitted_in_the_cell(cell_file, runs):
     assert pose_in_box.all()
 
 
-def test_the_agent_trains_on_it_and_is_evaluated_on_the_cells_frames(cell_file, runs):
+def test_the_agent_trains_on_it_and_is_evaluated_on_the_cells_frames(side_cell_file, runs):
     sur, run, ev = runs
     cfg = json.loads((run / "config.json").read_text())
-    assert cfg["env"]["cell"] == str(cell_file)
+    assert cfg["env"]["cell"] == str(side_cell_file)
     assert cfg["env"]["estimator_params"] == {"path": str(sur)}
     assert yaml.safe_load((run / "cell.yaml").read_text())["name"] == NAME
     rep = json.loads((ev / "rendered" / "report.json").read_text())
     meta = rep["meta"]
-    assert meta["cell"]["name"] == NAME and meta["cell"]["trained_with"] == str(cell_file)
+    assert meta["cell"]["name"] == NAME and meta["cell"]["trained_with"] == str(side_cell_file)
     assert meta["cell"]["image_size"] == list(SIZE)
-    assert meta["cell"]["view_sha256"] == view_sha256(sj.load_cell(cell_file).scene)
+    assert meta["cell"]["view_sha256"] == view_sha256(sj.load_cell(side_cell_file).scene)
     assert meta["image_estimator"] == "marker" and meta["valid_initial"] > 0
     md = (ev / "rendered" / "report.md").read_text()
     assert f"Cell: `{NAME}`" in md and "rendered 800x600 image" in md
@@ -126,7 +121,7 @@ def test_the_agent_trains_on_it_and_is_evaluated_on_the_cells_frames(cell_file, 
     assert ok and frame.shape == (SIZE[1], SIZE[0], 3)
 
 
-def test_a_surrogate_of_another_cell_is_refused(cell_file, runs, capsys):
+def test_a_surrogate_of_another_cell_is_refused(side_cell_file, runs, capsys):
     from squeeze_jax.cli import eval as eval_py
     from squeeze_jax.cli import train
 
@@ -136,7 +131,7 @@ def test_a_surrogate_of_another_cell_is_refused(cell_file, runs, capsys):
     # train.py: the Gen3 Lite's surrogate in this cell, and this cell's without --cell.
     for k, (argv, said) in enumerate(
         (
-            (["--cell", str(cell_file), "--estimator-path", str(shipped)], "the shipped Gen3"),
+            (["--cell", str(side_cell_file), "--estimator-path", str(shipped)], "the shipped Gen3"),
             (["--estimator-path", str(sur)], f"cell '{NAME}'"),
         )
     ):
@@ -149,7 +144,7 @@ def test_a_surrogate_of_another_cell_is_refused(cell_file, runs, capsys):
         assert "python distill.py" in err and not out.exists()
     # The estimator itself, on a concrete scene of another cell (as make_env runs it).
     est = estimators.make("distilled", path=str(sur))
-    gen3, own = sj.load_scene(), sj.load_cell(cell_file).scene
+    gen3, own = sj.load_scene(), sj.load_cell(side_cell_file).scene
     with pytest.raises(SurrogateError, match=f"distilled in cell '{NAME}'"):
         est(jax.random.PRNGKey(0), gen3, np.asarray(gen3.q_home)[None])
     T, _ = est(jax.random.PRNGKey(0), own, np.asarray(own.q_home)[None])  # its own: fine

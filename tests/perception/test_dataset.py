@@ -302,20 +302,19 @@ def test_the_drawn_plate_is_the_marker_renderers_and_occluders_hide_keypoints(sc
     assert n_occ > 0.2 * total  # the plate and the occluders hide a good share
 
 
-def test_without_occluders_frames_and_params_are_as_before():
+def test_without_occluders_frames_and_params_are_as_before(parts):
     """plate_fraction = held_fraction = 0 (the default) draws nothing more from a frame's
     stream and stores the parameters as before occluders existed."""
     d = ds.DatasetConfig().to_dict()
     assert "plate_fraction" not in d and "held_fraction" not in d
     assert ds.DatasetConfig.from_dict(OCC.to_dict()) == OCC
+    _, rz = parts  # a DR model built without held occluders
     rng = np.random.default_rng(3)
     before = rng.bit_generator.state
-
-    class _Nothing:
-        pass
-
-    assert ds.Randomizer.occlude(_Nothing(), rng, 0.0, 0.0) == (False, -1)
+    assert rz.occlude(rng, 0.0, 0.0) == (False, -1)
     assert rng.bit_generator.state == before
+    with pytest.raises(ValueError, match="no held occluders"):
+        rz.occlude(rng, 0.0, 1.0)
     with pytest.raises(ValueError, match="^held_fraction"):
         ds.DatasetConfig(held_fraction=2.0)
 

@@ -19,7 +19,6 @@ refused by train_keypoints.py; a coarse factor that does not divide 800x600 is r
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import cv2
 import jax
@@ -38,12 +37,7 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def cell_file(side_cell_file) -> Path:
-    return side_cell_file  # tests/conftest.py
-
-
-@pytest.fixture(scope="module")
-def made(cell_file, tmp_path_factory):
+def made(side_cell_file, tmp_path_factory):
     """(dataset folder, weights folder) made by the two commands in the test's cell."""
     from squeeze_jax.cli import make_dataset, train_keypoints
 
@@ -51,14 +45,14 @@ def made(cell_file, tmp_path_factory):
     data, weights = base / "data", base / "net"
     rc = make_dataset.main(
         [
-            "--cell", str(cell_file), "--out", str(data), "--train", "8", "--val", "4",
+            "--cell", str(side_cell_file), "--out", str(data), "--train", "8", "--val", "4",
             "--test", "4", "--workers", "2", "--no-progress",
         ]
     )  # fmt: skip
     assert rc == 0
     rc = train_keypoints.main(
         [
-            "--cell", str(cell_file), "--data", str(data), "--out", str(weights),
+            "--cell", str(side_cell_file), "--data", str(data), "--out", str(weights),
             "--steps", "2", "--chunk", "1", "--eval-every", "2", "--batch", "2",
             "--warmup", "1", "--coarse-width", "4", "--fine-width", "4", "--no-progress",
         ]
@@ -74,13 +68,13 @@ def _T(xpos, xmat) -> np.ndarray:
     return T
 
 
-def test_the_frames_and_labels_are_the_cells(cell_file, made):
+def test_the_frames_and_labels_are_the_cells(side_cell_file, made):
     data, _ = made
-    cell = sj.load_cell(cell_file, check=False)
+    cell = sj.load_cell(side_cell_file, check=False)
     scene = cell.scene
     meta = json.loads((data / "meta.json").read_text())
-    assert meta["params"]["cell"] == str(cell_file)
-    assert meta["cell"]["name"] == NAME and meta["cell"]["file"] == str(cell_file)
+    assert meta["params"]["cell"] == str(side_cell_file)
+    assert meta["cell"]["name"] == NAME and meta["cell"]["file"] == str(side_cell_file)
     assert meta["cell"]["image_size"] == list(SIZE) and meta["image_size"] == list(SIZE)
     assert meta["params"]["ranges"]["low"] == pytest.approx(list(cell.data_ranges.low))
     f = meta["params"]["coarse_factor"]
@@ -93,7 +87,7 @@ def test_the_frames_and_labels_are_the_cells(cell_file, made):
     cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, scene.names[1])
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, scene.names[0])
     with jax.enable_x64(True):
-        s64 = sj.load_cell(cell_file, check=False, dtype=jnp.float64).scene
+        s64 = sj.load_cell(side_cell_file, check=False, dtype=jnp.float64).scene
         P = np.asarray(s64.keypoints_E, np.float64)
     assert P.dtype == np.float64 and P.shape == (9, 3)
     for split, n in (("train", 8), ("val", 4), ("test", 4)):
@@ -121,7 +115,7 @@ def test_the_frames_and_labels_are_the_cells(cell_file, made):
     assert a["in_image"].all(), "the side camera sees every keypoint of these poses"
 
 
-def test_a_nominal_frame_is_the_cells_own_render(cell_file, made):
+def test_a_nominal_frame_is_the_cells_own_render(side_cell_file, made):
     from squeeze_jax.perception import render
     from squeeze_jax.perception.dataset.frames import ExampleRenderer
 
@@ -143,7 +137,7 @@ def test_a_nominal_frame_is_the_cells_own_render(cell_file, made):
     finally:
         w.close()
     assert nom["rgb"].shape == (SIZE[1], SIZE[0], 3)
-    scene = sj.load_cell(cell_file, check=False).scene
+    scene = sj.load_cell(side_cell_file, check=False).scene
     with render.Renderer(scene, marker=False) as r0:
         ref = r0.render(a["q"][i], seed, depth=False).rgb
     np.testing.assert_array_equal(nom["rgb"], ref)
@@ -152,7 +146,7 @@ def test_a_nominal_frame_is_the_cells_own_render(cell_file, made):
     assert np.mean(diff > 20) > 0.1  # the DR look differs from the nominal one
 
 
-def test_the_weights_record_the_cells_frame_and_refuse_another_camera(cell_file, made):
+def test_the_weights_record_the_cells_frame_and_refuse_another_camera(side_cell_file, made):
     from squeeze_jax.perception import keypoints
 
     _, weights = made
@@ -160,27 +154,28 @@ def test_the_weights_record_the_cells_frame_and_refuse_another_camera(cell_file,
     assert w.meta["frame_shape"] == [SIZE[1], SIZE[0]] and w.frame_shape == (600, 800)
     assert w.meta["cell"]["name"] == NAME and w.meta["cell"]["image_size"] == list(SIZE)
     cfg = json.loads((weights / "config.json").read_text())
-    assert cfg["frame_shape"] == [600, 800] and cfg["cell"]["file"] == str(cell_file)
+    assert cfg["frame_shape"] == [600, 800] and cfg["cell"]["file"] == str(side_cell_file)
     est = keypoints.KeypointEstimator(weights=w)
     with pytest.raises(ValueError, match=r"reads 800x600 frames.*640x480"):
         est(np.zeros((480, 640, 3), np.uint8), sj.load_scene())
     with pytest.raises(ValueError, match=r"frame.rgb: uint8 \(600, 800, 3\)"):
-        est(np.zeros((480, 640, 3), np.uint8), sj.load_cell(cell_file, check=False).scene)
+        est(np.zeros((480, 640, 3), np.uint8), sj.load_cell(side_cell_file, check=False).scene)
     with pytest.raises(ValueError, match=r"reads \(B, 600, 800, 3\)"):
         keypoints.predict(w, np.zeros((1, 480, 640, 3), np.uint8))
     # The cell's own frames run (an untrained network finds nothing: invalid, no error).
-    det = est.detect(np.zeros((600, 800, 3), np.uint8), sj.load_cell(cell_file, check=False).scene)
+    scene = sj.load_cell(side_cell_file, check=False).scene
+    det = est.detect(np.zeros((600, 800, 3), np.uint8), scene)
     assert det.uv.shape == (9, 2) and not det.valid
     # The shipped network (no frame_shape in its meta) reads 640x480 and refuses the cell.
     shipped = keypoints.KeypointWeights(w.coarse, w.fine, 4, 4, {})
     assert shipped.frame_shape == (480, 640)
     with pytest.raises(ValueError, match=r"reads 640x480 frames.*800x600"):
         keypoints.KeypointEstimator(weights=shipped).detect(
-            np.zeros((600, 800, 3), np.uint8), sj.load_cell(cell_file, check=False).scene
+            np.zeros((600, 800, 3), np.uint8), sj.load_cell(side_cell_file, check=False).scene
         )
 
 
-def test_another_cell_or_coarse_factor_is_refused(cell_file, made, tmp_path, capsys):
+def test_another_cell_or_coarse_factor_is_refused(side_cell_file, made, tmp_path, capsys):
     from squeeze_jax.cli import train_keypoints
 
     data, _ = made
@@ -192,7 +187,7 @@ def test_another_cell_or_coarse_factor_is_refused(cell_file, made, tmp_path, cap
     assert rc == 2 and f"rendered in the cell {NAME}" in err and "not in ur5e" in err
     assert not (tmp_path / "x" / "keypoint_net.msgpack").exists()
     with pytest.raises(ValueError, match=r"^coarse_factor: .*width 800 and height 600"):
-        ds.DatasetConfig(cell=str(cell_file), coarse_factor=3)
+        ds.DatasetConfig(cell=str(side_cell_file), coarse_factor=3)
     # The shipped scene's parameters are as they were (no "cell" key at all).
     assert "cell" not in ds.DatasetConfig().to_dict()
     assert ds.DatasetConfig().ranges == ds.DATA_RANGES
